@@ -1,0 +1,34 @@
+# Fresh-machine entry points. Each target installs into .venv first (torch's CPU build before
+# the package, so pip does not pull a CUDA build), then runs.
+VENV    ?= .venv
+PY      := $(VENV)/bin/python
+STAMP   := $(VENV)/.installed
+DEVICE  ?=
+export WARPLOCO_WARP_CACHE ?= $(HOME)/.cache/warploco/warp
+
+.PHONY: install test demo check format clean
+
+install: $(STAMP)
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || python3 -m venv $(VENV)
+	$(PY) -m pip install -q torch==2.13.0
+	$(PY) -m pip install -q -e '.[dev]'
+	touch $(STAMP)
+
+test: $(STAMP)
+	$(PY) -m pytest -q tests
+
+demo: $(STAMP)
+	$(VENV)/bin/warploco demo $(if $(DEVICE),--device $(DEVICE),)
+
+check: $(STAMP)
+	$(VENV)/bin/ruff format --check warploco tests experiments
+	$(VENV)/bin/ruff check warploco tests experiments
+
+format: $(STAMP)
+	$(VENV)/bin/ruff format warploco tests experiments
+	$(VENV)/bin/ruff check --fix warploco tests experiments
+
+clean:
+	rm -rf $(VENV) runs .pytest_cache

@@ -1,0 +1,1 @@
+"""The batched H1 goal-following environment on MuJoCo Warp, its config and its rsl-rl adapter."""

@@ -1,0 +1,1 @@
+"""Rollout export: USD scenes, videos, policies."""

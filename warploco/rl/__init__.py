@@ -1,0 +1,1 @@
+"""PPO fine-tuning (rsl-rl) and evaluation."""
