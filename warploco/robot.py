@@ -364,7 +364,7 @@ def _leg(side: str) -> tuple[Body, ...]:
             ),
             joint=Joint(name=n + "hip_roll", axis=(1, 0, 0), range=(-0.43, 0.43), torque_limit=200.0, **_HIP),
             geoms=(
-                Geom(type=GeomType.CYLINDER, size=(0.05, 0.03), pos=(0, s * -0.02, 0), quat=_normalized((1, 1, 0, 0))),
+                Geom(type=GeomType.CYLINDER, size=(0.05, 0.03), pos=(0, s * -0.02, 0), quat=(1.0, 1.0, 0.0, 0.0)),
             ),
             rgba=_LEG_RGBA,
         ),
@@ -382,7 +382,7 @@ def _leg(side: str) -> tuple[Body, ...]:
             geoms=(
                 cap(size=(0.03,), fromto=(0.02, 0, -0.4, -0.02, 0, 0.02)),
                 cap(size=(0.03,), fromto=(0.02, 0, -0.4, 0.02, 0, 0.02)),
-                Geom(type=GeomType.CYLINDER, size=(0.05, 0.02), pos=(0, s * -0.07, 0), quat=_normalized((1, 1, 0, 0))),
+                Geom(type=GeomType.CYLINDER, size=(0.05, 0.02), pos=(0, s * -0.07, 0), quat=(1.0, 1.0, 0.0, 0.0)),
             ),
             rgba=_LEG_RGBA,
         ),
@@ -600,12 +600,12 @@ def build_spec(desc: RobotDescription = H1, options: SpecOptions = SpecOptions()
         pos = list(body.pos)
         if body.parent is None:
             pos[2] = root_z
-        b = parent.add_body(name=body.name, pos=pos, quat=list(_normalized(body.quat)))
+        b = parent.add_body(name=body.name, pos=pos, quat=list(body.quat))
         handles[body.name] = b
         b.explicitinertial = True
         b.mass = body.inertial.mass
         b.ipos = list(body.inertial.pos)
-        b.iquat = list(_normalized(body.inertial.quat))
+        b.iquat = list(body.inertial.quat)
         b.inertia = list(body.inertial.diaginertia)
         if body.joint is None:
             b.add_freejoint(name=desc.root_joint_name)
@@ -633,10 +633,10 @@ def build_spec(desc: RobotDescription = H1, options: SpecOptions = SpecOptions()
             if g.fromto is not None:
                 kw["fromto"] = list(g.fromto)
             else:
-                kw["pos"], kw["quat"] = list(g.pos), list(_normalized(g.quat))
+                kw["pos"], kw["quat"] = list(g.pos), list(g.quat)
             b.add_geom(name=g.name or f"{body.name}_geom{k}", **kw)
         for s in body.sites:
-            b.add_site(name=s.name, pos=list(s.pos), size=[0.01, 0.01, 0.01], group=4)
+            b.add_site(name=s.name, pos=list(s.pos), size=[0.01, 0.005, 0.005], group=4)  # unused sizes: MuJoCo defaults
 
     for a, b in (*desc.contact_excludes, *options.extra_excludes):
         spec.add_exclude(bodyname1=a, bodyname2=b)
@@ -698,7 +698,9 @@ def standing_height(desc: RobotDescription = H1) -> float:
     d.qpos[3] = 1.0
     d.qpos[7:] = desc.default_joint_pos
     mujoco.mj_kinematics(m, d)
-    return -float(lowest_geom_point(m, d))
+    # Rounded up to 10 um: the soles clear the floor by < 10 um, and the height has 6 significant
+    # digits, so the MJCF text (which MuJoCo writes with 6 digits) holds it exactly.
+    return math.ceil(-float(lowest_geom_point(m, d)) * 1e5) / 1e5
 
 
 def _bare_spec(desc: RobotDescription):
@@ -767,6 +769,10 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name, suffix=".tmp")
     try:
+        # mkstemp creates the file 0600; give it the mode an ordinary write would (umask applied).
+        umask = os.umask(0)
+        os.umask(umask)
+        os.fchmod(fd, 0o666 & ~umask)
         with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as f:
             f.write(text)
         os.replace(tmp, path)
