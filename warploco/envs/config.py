@@ -34,10 +34,10 @@ class SimCfg:
     """Physics step [s]."""
     decimation: int = 4
     """Physics steps per policy step (policy at 1 / (dt * decimation) Hz)."""
-    solver_iterations: int = 4
-    """Constraint solver (Newton) iterations."""
-    ls_iterations: int = 8
-    """Line-search iterations of the constraint solver."""
+    solver_iterations: int = 10
+    """Most constraint-solver (Newton) iterations; the solver stops early once converged."""
+    ls_iterations: int = 20
+    """Most line-search iterations of the constraint solver."""
     self_collisions: bool = False
     """Robot geoms collide with each other (robot-floor contacts are always on)."""
     nconmax: int = 24
@@ -257,8 +257,8 @@ def from_dict(cls: type[T], data: dict[str, Any], *, _path: str = "") -> T:
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - set(fields))
     if unknown:
-        where = f"{_path}." if _path else ""
-        raise ValueError(f"unknown config key {where}{unknown[0]!r} in {cls.__name__} (known: {', '.join(fields)})")
+        key = f"{_path}.{unknown[0]}" if _path else unknown[0]
+        raise ValueError(f"unknown config key {key!r} in {cls.__name__} (known: {', '.join(fields)})")
     kwargs = {}
     for name, value in data.items():
         kwargs[name] = _convert(hints[name], value, f"{_path}.{name}" if _path else name)

@@ -1,0 +1,430 @@
+"""H1GoalEnv: thousands of H1s stepped by MuJoCo Warp, everything around the physics done by the
+Warp kernels of :mod:`warploco.kernels`.
+
+One code path for every device: :meth:`H1GoalEnv.simulate` launches the whole policy step (action
+processing, ``decimation`` x (PD torques + ``mujoco_warp.step``), state checks, end effectors,
+terminations, motion prior, rewards, resets, goals, observations). :meth:`capture` records it once
+in a graph (a CUDA graph on the GPU; Warp's CPU graph on the CPU) and :meth:`step` replays it.
+Buffers are allocated once and never rebound, so graph pointers stay valid; torch sees them
+through ``wp.to_torch`` views (:attr:`obs`, :attr:`reward`, ...), updated in place every step.
+
+Non-finite actions: entries that are NaN/Inf are replaced by 0 and counted
+(``extras["log"]["Env/nonfinite_actions"]``) when ``cfg.control.nonfinite_action == "zero"``
+(the default); with ``"error"`` :meth:`step` raises ``ValueError`` instead.
+Non-finite physics state (NaN/Inf in qpos/qvel): that env is reset inside the step and counted
+(``Env/nonfinite_states``); other envs are untouched.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+import torch
+
+from warploco import robot as robot_mod
+from warploco.envs.config import EnvCfg, from_dict
+from warploco.kernels import commands as k_cmd
+from warploco.kernels import control as k_ctrl
+from warploco.kernels import kinematics as k_kin
+from warploco.kernels import observations as k_obs
+from warploco.kernels import prior as k_prior
+from warploco.kernels import resets as k_reset
+from warploco.kernels import rewards as k_rew
+from warploco.kernels import terminations as k_term
+from warploco.warp_setup import init_warp, resolve_device
+
+log = logging.getLogger(__name__)
+
+wp = init_warp()
+import mujoco_warp as mjw  # noqa: E402  (after Warp's cache is configured)
+
+
+@dataclass(frozen=True)
+class EnvLayout:
+    """Sizes of the environment's tensors."""
+
+    num_envs: int
+    num_actions: int
+    policy_obs_dim: int
+    critic_obs_dim: int
+    command_dim: int
+    num_end_effectors: int
+    reward_terms: tuple[str, ...]
+
+
+class H1GoalEnv:
+    """Batched Unitree H1 following goals g = (vx*, vy*, yaw_rate*, p_L*, p_R*) (eq. 2), rewarded by eq. 4.
+
+    Args:
+        cfg: The configuration (an :class:`EnvCfg`, or a nested dict checked by ``from_dict``).
+        num_envs: Number of parallel environments (MuJoCo Warp worlds), > 0.
+        device: ``cpu``, ``cuda:N`` (default: CUDA when present).
+        motion_lib: Optional :class:`warploco.imitation.motion_lib.MotionLibrary`: gives the motion
+            prior's reference frames, the reachable set of hand goals and reference-state
+            initialisation (``cfg.resets.reference_prob``).
+        robot: The robot description (default: the H1).
+        use_graph: Capture the step in a graph and replay it (default). ``False`` launches eagerly
+            (same kernels, same results).
+    """
+
+    def __init__(
+        self,
+        cfg: EnvCfg | dict | None = None,
+        num_envs: int = 1024,
+        device: str | None = None,
+        *,
+        motion_lib=None,
+        robot: robot_mod.RobotDescription = robot_mod.H1,
+        use_graph: bool = True,
+    ) -> None:
+        if isinstance(cfg, dict):
+            cfg = from_dict(EnvCfg, cfg)
+        cfg = cfg or EnvCfg()
+        if not isinstance(cfg, EnvCfg):
+            raise ValueError(f"cfg must be an EnvCfg or a dict, got {type(cfg).__name__}")
+        cfg.validate()
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs <= 0:
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        self.cfg = cfg
+        self.num_envs = int(num_envs)
+        self.device = resolve_device(device)
+        self.robot = robot
+        self.use_graph = use_graph
+        self._graph = None
+        self.torch_device = torch.device("cuda", wp.get_device(self.device).ordinal) if "cuda" in self.device else torch.device("cpu")
+        with wp.ScopedDevice(self.device):
+            self._build_model()
+            self._build_buffers(motion_lib)
+            self._warm_up_and_reset()
+
+    # ------------------------------------------------------------------------------------------
+    # Construction
+
+    def _build_model(self) -> None:
+        cfg, robot = self.cfg, self.robot
+        spec = robot_mod.build_spec(
+            robot, robot_mod.SpecOptions(scene=True, self_collisions=cfg.sim.self_collisions)
+        )
+        mjm = spec.compile()
+        mjm.opt.timestep = cfg.sim.dt
+        mjm.opt.iterations = cfg.sim.solver_iterations
+        mjm.opt.ls_iterations = cfg.sim.ls_iterations
+        self.mj_model = mjm
+        mjd = mujoco.MjData(mjm)
+        mujoco.mj_resetDataKeyframe(mjm, mjd, mjm.key("stand").id)
+        mujoco.mj_forward(mjm, mjd)
+        self.model = mjw.put_model(mjm)
+        # Hitting the iteration limits is normal in contact-rich falls; it is logged
+        # ("Sim/solver_iterations_max") instead of printed from the kernels every step.
+        self.model.opt.warn_overflow &= ~(mjw.OverflowType.ITERATIONS | mjw.OverflowType.LS_ITERATIONS)
+        self.data = mjw.put_data(mjm, mjd, nworld=self.num_envs, nconmax=cfg.sim.nconmax, njmax=cfg.sim.njmax)
+
+        names = robot.joint_names
+        jids = [mjm.joint(n).id for n in names]
+        self.qpos_adr = wp.array(np.asarray(mjm.jnt_qposadr[jids], np.int32), dtype=wp.int32)
+        self.dof_adr = wp.array(np.asarray(mjm.jnt_dofadr[jids], np.int32), dtype=wp.int32)
+        act_joint = [mjm.actuator_trnid[a, 0] for a in range(mjm.nu)]
+        if act_joint != jids:
+            raise ValueError("actuators must follow the robot's joint order")
+        f32 = lambda x: wp.array(np.asarray(x, np.float32), dtype=wp.float32)  # noqa: E731
+        self.default_q = f32(robot.default_joint_pos)
+        self.kp = f32(robot.joint_array("kp"))
+        self.kd = f32(robot.joint_array("kd"))
+        self.torque_limit = f32(robot.joint_array("torque_limit"))
+        rng_lim = robot.joint_array("range")
+        self.joint_lower = f32(rng_lim[:, 0])
+        self.joint_upper = f32(rng_lim[:, 1])
+        self.default_qpos = f32(mjm.key("stand").qpos)
+        site_ids = [mjm.site(n).id for n in robot_mod.END_EFFECTOR_SITES]
+        self.ee_site_ids = wp.array(np.asarray(site_ids, np.int32), dtype=wp.int32)
+        self.ee_site_body = wp.array(np.asarray(mjm.site_bodyid[site_ids], np.int32), dtype=wp.int32)
+        self.root_body = int(mjm.body(robot_mod.ROOT_BODY).id)
+
+    def _build_buffers(self, motion_lib) -> None:
+        cfg, n = self.cfg, self.num_envs
+        na = self.robot.num_joints
+        ne = len(robot_mod.END_EFFECTOR_SITES)
+        nt = len(k_rew.REWARD_TERMS)
+        z = lambda *shape, dtype=wp.float32: wp.zeros(shape, dtype=dtype)  # noqa: E731
+        self.layout = EnvLayout(
+            num_envs=n,
+            num_actions=na,
+            policy_obs_dim=k_obs.POLICY_OBS_DIM,
+            critic_obs_dim=k_obs.CRITIC_OBS_DIM,
+            command_dim=k_cmd.COMMAND_DIM,
+            num_end_effectors=ne,
+            reward_terms=tuple(k_rew.REWARD_TERMS),
+        )
+        # Actions
+        self.action_in = z(n, na)
+        self.action = z(n, na)
+        self.last_action = z(n, na)
+        self.nonfinite_action_count = z(n, dtype=wp.int32)
+        # Derived state
+        self.base_lin_vel_h = z(n, dtype=wp.vec3)
+        self.base_ang_vel_b = z(n, dtype=wp.vec3)
+        self.yaw_rate = z(n)
+        self.projected_gravity = z(n, dtype=wp.vec3)
+        self.heading = z(n)
+        self.ee_pos_h = z(n, ne, dtype=wp.vec3)
+        self.ee_pos_w = z(n, ne, dtype=wp.vec3)
+        self.ee_vel_w = z(n, ne, dtype=wp.vec3)
+        self._ee_vel_scratch = z(n, ne, dtype=wp.vec3)
+        # Terminations
+        self.nonfinite = z(n, dtype=wp.bool)
+        self.nonfinite_state_count = z(n, dtype=wp.int32)
+        self.fall_count = z(n, dtype=wp.int32)
+        self.terminated = z(n, dtype=wp.bool)
+        self.time_out = z(n, dtype=wp.bool)
+        self.reset_buf = z(n, dtype=wp.bool)
+        self.episode_length = z(n, dtype=wp.int32)
+        self.last_episode_length = z(n, dtype=wp.int32)
+        # Rewards
+        self.reward = z(n)
+        self.reward_terms = z(n, nt)
+        self.episode_sums = z(n, nt)
+        self.last_episode_sums = z(n, nt)
+        self.errors = z(n, 3)
+        # Goals
+        self.command = z(n, k_cmd.COMMAND_DIM)
+        self.command_timer = z(n)
+        # Observations
+        self.obs_policy = z(n, k_obs.POLICY_OBS_DIM)
+        self.obs_critic = z(n, k_obs.CRITIC_OBS_DIM)
+        # Random state: one PCG stream per env
+        self.rng_state = z(n, dtype=wp.uint32)
+        k_reset.seed_rng(cfg.seed, self.rng_state)
+        self._all_envs = wp.array(np.ones(n, dtype=bool), dtype=wp.bool)
+
+        # Params
+        self.command_params = k_cmd.command_params(cfg.commands, cfg.policy_dt)
+        self.obs_params = k_obs.obs_params(cfg.observations)
+        self.reward_params = k_rew.reward_params(cfg.rewards, cfg.policy_dt)
+        self.term_params = k_term.termination_params(cfg.terminations, cfg.max_episode_length)
+
+        # Motion library: prior frames, hand goals, reference states
+        self.motion_lib = motion_lib
+        if motion_lib is not None:
+            hand = np.asarray(motion_lib.hand_targets(), np.float32).reshape(-1, 2, 3)
+            ref_qpos, ref_qvel = motion_lib.qpos_qvel(np.arange(motion_lib.num_frames))
+            ref_ee_h = _heading_relative(motion_lib)
+        else:
+            hand = k_cmd.default_hand_targets(cfg.commands.num_hand_targets, cfg.commands.hand_target_seed)
+            ref_qpos = np.asarray(self.default_qpos.numpy(), np.float64)[None]
+            ref_qvel = np.zeros((1, self.mj_model.nv))
+            ref_ee_h = _standing_ee_heading(self.mj_model)
+        self.hand_targets = wp.array(np.asarray(hand, np.float32), dtype=wp.vec3)
+        self.ref_qpos = wp.array(np.asarray(ref_qpos, np.float32), dtype=wp.float32)
+        self.ref_qvel = wp.array(np.asarray(ref_qvel, np.float32), dtype=wp.float32)
+        num_ref = self.ref_qpos.shape[0] if motion_lib is not None else 0
+        self.reset_params = k_reset.reset_params(cfg.resets, num_ref=num_ref)
+        # Prior library: the same feature kernel on (evenly subsampled) reference frames.
+        m = self.ref_qpos.shape[0]
+        pick = np.unique(np.linspace(0, m - 1, min(m, cfg.prior.max_frames)).round().astype(np.int64))
+        lib_qpos = wp.array(np.asarray(ref_qpos, np.float32)[pick], dtype=wp.float32)
+        lib_ee = wp.array(np.asarray(ref_ee_h, np.float32)[pick], dtype=wp.vec3)
+        self.prior_library = z(len(pick), k_prior.feature_dim(na, 4))
+        k_prior.prior_features(lib_qpos, self.qpos_adr, lib_ee, cfg.prior.joint_weight, cfg.prior.ee_weight, self.prior_library)
+        self.prior_feat = z(n, k_prior.feature_dim(na, 4))
+        self.prior_phi = z(n)
+
+        # torch views (zero-copy; never rebound)
+        t = wp.to_torch
+        self.obs = {"policy": t(self.obs_policy), "critic": t(self.obs_critic)}
+        self.reward_t = t(self.reward)
+        self.terminated_t = t(self.terminated)
+        self.time_out_t = t(self.time_out)
+        self.reset_t = t(self.reset_buf)
+        self.episode_length_t = t(self.episode_length)
+        self._action_in_t = t(self.action_in)
+
+    def _warm_up_and_reset(self) -> None:
+        # One eager pass compiles every kernel (MuJoCo Warp builds some on first call); it must run
+        # before a graph capture. Its effects are then wiped by a full reset.
+        self.simulate()
+        for buf in (self.nonfinite_action_count, self.nonfinite_state_count, self.fall_count):
+            buf.zero_()
+        k_reset.seed_rng(self.cfg.seed, self.rng_state)
+        self._reset_envs(self._all_envs)
+        self.last_episode_length.zero_()
+        self.last_episode_sums.zero_()
+        wp.synchronize_device(self.device)
+
+    # ------------------------------------------------------------------------------------------
+    # The step
+
+    def simulate(self) -> None:
+        """Launch one policy step on the current buffers (what :meth:`capture` records)."""
+        cfg, m, d = self.cfg, self.model, self.data
+        k_ctrl.process_actions(self.action_in, cfg.control.action_clip, self.action, self.nonfinite_action_count)
+        for _ in range(cfg.sim.decimation):
+            k_ctrl.pd_torques(
+                d.qpos, d.qvel, self.action, self.qpos_adr, self.dof_adr, self.default_q, self.kp, self.kd,
+                self.torque_limit, cfg.control.action_scale, d.ctrl,
+            )
+            mjw.step(m, d)
+        k_term.sanitize_state(d.qpos, d.qvel, self.default_qpos, self.nonfinite, self.nonfinite_state_count)
+        if cfg.sim.refresh_kinematics:
+            mjw.kinematics(m, d)
+            mjw.com_pos(m, d)
+            mjw.com_vel(m, d)
+        self._derived_state(self.ee_vel_w)
+        k_term.check_terminations(
+            self.term_params, d.qpos, self.nonfinite, self.episode_length, self.terminated, self.time_out,
+            self.reset_buf, self.fall_count,
+        )
+        k_prior.prior_features(d.qpos, self.qpos_adr, self.ee_pos_h, cfg.prior.joint_weight, cfg.prior.ee_weight, self.prior_feat)
+        k_prior.motion_prior(self.prior_feat, self.prior_library, cfg.prior.sigma, self.prior_phi)
+        k_rew.compute_rewards(
+            self.reward_params, self.base_lin_vel_h, self.yaw_rate, self.command, self.ee_pos_h, self.action,
+            self.last_action, self.prior_phi, self.terminated, self.reward, self.reward_terms, self.episode_sums,
+            self.errors,
+        )
+        wp.copy(self.last_action, self.action)
+        self._reset_envs(self.reset_buf)
+
+    def _derived_state(self, ee_vel_out) -> None:
+        d = self.data
+        k_kin.base_state(
+            d.qpos, d.qvel, self.base_lin_vel_h, self.base_ang_vel_b, self.yaw_rate, self.projected_gravity, self.heading
+        )
+        k_kin.end_effectors(
+            d.qpos, d.site_xpos, d.subtree_com, d.cvel, self.ee_site_ids, self.ee_site_body, self.root_body,
+            self.ee_pos_h, self.ee_pos_w, ee_vel_out,
+        )
+
+    def _reset_envs(self, mask) -> None:
+        """Reset the envs in ``mask`` (new state, goal, bookkeeping), then rebuild observations."""
+        d = self.data
+        k_reset.reset_envs(
+            self.reset_params, mask, self.default_qpos, self.joint_lower, self.joint_upper, self.qpos_adr,
+            self.dof_adr, self.ref_qpos, self.ref_qvel, self.rng_state, d.qpos, d.qvel, d.qacc_warmstart, d.ctrl,
+            d.time, self.action, self.last_action, self.episode_length, self.episode_sums, self.last_episode_length,
+            self.last_episode_sums,
+        )
+        k_cmd.update_commands(self.command_params, self.hand_targets, mask, self.rng_state, self.command_timer, self.command)
+        # Reset envs have new positions: recompute kinematics before the observations read them.
+        mjw.kinematics(self.model, d)
+        self._derived_state(self._ee_vel_scratch)
+        k_obs.compute_observations(
+            self.obs_params, d.qpos, d.qvel, self.qpos_adr, self.dof_adr, self.default_q, self.last_action,
+            self.command, self.ee_pos_h, self.obs_policy, self.obs_critic,
+        )
+
+    def capture(self) -> None:
+        """Record :meth:`simulate` in a graph (CUDA graph on the GPU, Warp's CPU graph on the CPU)."""
+        with wp.ScopedDevice(self.device):
+            with wp.ScopedCapture(device=self.device) as cap:
+                self.simulate()
+        self._graph = cap.graph
+
+    def step(self, action: torch.Tensor) -> tuple[dict[str, torch.Tensor], torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Advance every env by one policy step (``decimation`` physics steps).
+
+        Args:
+            action: Shape (num_envs, num_actions), on this env's torch device; any float dtype.
+
+        Returns:
+            ``(obs, reward, terminated, time_out)``: ``obs`` = ``{"policy": (num_envs, 72),
+            "critic": (num_envs, 88)}``, ``reward`` (num_envs,), ``terminated`` (num_envs,) bool
+            (fall or non-finite state), ``time_out`` (num_envs,) bool. Envs with either flag have
+            already been reset; their observation is the first of the new episode. The tensors are
+            views of persistent buffers, overwritten by the next step.
+        """
+        self._check_action(action)
+        self._action_in_t.copy_(action)
+        if self.use_graph and self._graph is None:
+            self.capture()
+        with wp.ScopedDevice(self.device):
+            if self._graph is not None:
+                wp.capture_launch(self._graph)
+            else:
+                self.simulate()
+        return self.obs, self.reward_t, self.terminated_t, self.time_out_t
+
+    def _check_action(self, action) -> None:
+        if not isinstance(action, torch.Tensor):
+            raise ValueError(f"action must be a torch.Tensor, got {type(action).__name__}")
+        shape = (self.num_envs, self.layout.num_actions)
+        if tuple(action.shape) != shape:
+            raise ValueError(f"action has shape {tuple(action.shape)}, expected {shape} (num_envs, num_actions)")
+        if action.device != self.torch_device:
+            raise ValueError(f"action is on {action.device}, the env on {self.torch_device}")
+        if not action.is_floating_point():
+            raise ValueError(f"action must be a floating-point tensor, got {action.dtype}")
+        if self.cfg.control.nonfinite_action == "error" and not bool(torch.isfinite(action).all()):
+            bad = (~torch.isfinite(action)).any(dim=1).nonzero().flatten()[:8].tolist()
+            raise ValueError(f"non-finite action entries in envs {bad}")
+
+    def reset(self) -> dict[str, torch.Tensor]:
+        """Reset every env (new initial states and goals); returns the observations."""
+        with wp.ScopedDevice(self.device):
+            self._reset_envs(self._all_envs)
+        return self.obs
+
+    # ------------------------------------------------------------------------------------------
+    # Views and logs
+
+    @property
+    def max_episode_length(self) -> int:
+        return self.cfg.max_episode_length
+
+    @property
+    def qpos(self) -> torch.Tensor:
+        """MuJoCo qpos of every env. Shape: (num_envs, 26)."""
+        return wp.to_torch(self.data.qpos)
+
+    @property
+    def qvel(self) -> torch.Tensor:
+        """MuJoCo qvel of every env (root angular velocity in the body frame). Shape: (num_envs, 25)."""
+        return wp.to_torch(self.data.qvel)
+
+    def log_metrics(self) -> dict[str, float]:
+        """Scalars for the training logs of the step just taken (host sync).
+
+        Per-term reward means (per step), goal-tracking errors, episode statistics of the envs that
+        ended in this step, and cumulative counters (falls, non-finite states and actions).
+        """
+        t = wp.to_torch
+        out: dict[str, float] = {}
+        terms = t(self.reward_terms).mean(dim=0).tolist()
+        for name, v in zip(self.layout.reward_terms, terms, strict=True):
+            out[f"Reward/{name}"] = v
+        err = t(self.errors).mean(dim=0).tolist()
+        out["Metrics/lin_vel_error"], out["Metrics/yaw_rate_error"], out["Metrics/hand_pos_error"] = err
+        out["Metrics/motion_prior"] = float(t(self.prior_phi).mean())
+        done = self.reset_t
+        n_done = int(done.sum())
+        if n_done:
+            out["Episode/length_s"] = float(t(self.last_episode_length)[done].float().mean()) * self.cfg.policy_dt
+            sums = t(self.last_episode_sums)[done].mean(dim=0).tolist()
+            for name, v in zip(self.layout.reward_terms, sums, strict=True):
+                out[f"Episode_Reward/{name}"] = v
+            out["Episode/fall_fraction"] = float(self.terminated_t[done].float().mean())
+        out["Sim/solver_iterations_max"] = float(t(self.data.solver_niter).max())
+        out["Env/falls"] = float(t(self.fall_count).sum())
+        out["Env/nonfinite_states"] = float(t(self.nonfinite_state_count).sum())
+        out["Env/nonfinite_actions"] = float(t(self.nonfinite_action_count).sum())
+        return out
+
+
+def _standing_ee_heading(mjm) -> np.ndarray:
+    """End-effector positions relative to the pelvis (heading frame) in the standing keyframe. Shape: (1, 4, 3)."""
+    d = mujoco.MjData(mjm)
+    mujoco.mj_resetDataKeyframe(mjm, d, mjm.key("stand").id)
+    mujoco.mj_kinematics(mjm, d)
+    p = np.stack([d.site(n).xpos for n in robot_mod.END_EFFECTOR_SITES])
+    return (p - d.qpos[:3])[None]  # identity heading in the keyframe
+
+
+def _heading_relative(motion_lib) -> np.ndarray:
+    """End-effector positions relative to the pelvis in its heading frame, per library frame. Shape: (T, 4, 3)."""
+    q = np.asarray(motion_lib.root_quat, np.float64)
+    w, x, y, z = q.T
+    yaw = np.arctan2(2 * (x * y + w * z), 1 - 2 * (y * y + z * z))
+    rel = np.asarray(motion_lib.body_pos, np.float64) - np.asarray(motion_lib.root_pos, np.float64)[:, None]
+    c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+    return np.stack([c * rel[..., 0] + s * rel[..., 1], -s * rel[..., 0] + c * rel[..., 1], rel[..., 2]], axis=-1)

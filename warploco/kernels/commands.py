@@ -1,0 +1,278 @@
+"""Goal sampling, eq. 2: per-env goals g = (vx*, vy*, yaw_rate*, p_L*, p_R*) with 1-2 s timers.
+
+Layout of a command row (``COMMAND_DIM = 9``, float32)::
+
+    [0] vx*      forward velocity goal, heading frame [m/s]
+    [1] vy*      lateral velocity goal, heading frame [m/s]
+    [2] yaw*     turning-rate goal (world z) [rad/s]
+    [3:6] p_L*   left hand target, pelvis-relative, heading frame [m]
+    [6:9] p_R*   right hand target, pelvis-relative, heading frame [m]
+
+Each env carries its own timer [s]. Every policy step ``update_commands`` counts it down by the
+policy step ``dt``; an env whose timer runs out (or whose ``force`` flag is set, e.g. because it was
+reset this step) draws a new goal and a new interval. Hand targets are rows of a reachable set
+(``hand_targets``, e.g. :func:`default_hand_targets` or the motion library's hand positions).
+
+Intervals are drawn on the policy clock: a whole number of steps ``k`` uniform among the steps whose
+duration ``k * dt`` lies in ``[interval_min, interval_max]``, so an interval never leaves that range
+(a continuous draw counted down in steps would overshoot by up to one ``dt``).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+import warp as wp
+
+if TYPE_CHECKING:  # no runtime import: envs/ imports the kernels
+    from warploco.envs.config import CommandCfg
+
+wp.set_module_options({"enable_backward": False})
+
+COMMAND_DIM = 9
+"""Entries of a command row."""
+COMMAND_SLICES: dict[str, slice] = {
+    "lin_vel": slice(0, 2),
+    "yaw_rate": slice(2, 3),
+    "left_hand": slice(3, 6),
+    "right_hand": slice(6, 9),
+}
+"""Blocks of a command row (see the module docstring)."""
+
+
+@wp.struct
+class CommandParams:
+    """Goal ranges and timer settings (build with :func:`command_params`)."""
+
+    interval_min: float
+    """Shortest resampling interval [s]."""
+    interval_max: float
+    """Longest resampling interval [s]."""
+    vx_min: float
+    """Forward velocity goal range, heading frame [m/s]."""
+    vx_max: float
+    vy_min: float
+    """Lateral velocity goal range, heading frame [m/s]."""
+    vy_max: float
+    yaw_min: float
+    """Turning-rate goal range [rad/s]."""
+    yaw_max: float
+    standing_prob: float
+    """Probability that a new goal has zero velocity and yaw rate."""
+    dt: float
+    """Policy step [s]."""
+
+
+def command_params(cfg: CommandCfg, policy_dt: float) -> CommandParams:
+    """A :class:`CommandParams` from the config and the policy step ``policy_dt`` [s].
+
+    Raises ``ValueError`` for a non-positive ``policy_dt``, an empty range, or a probability
+    outside [0, 1].
+    """
+    if not policy_dt > 0.0:
+        raise ValueError(f"policy_dt must be > 0 s, got {policy_dt}")
+    lo, hi = cfg.resample_interval
+    if not 0.0 < lo <= hi:
+        raise ValueError(f"resample_interval must satisfy 0 < min <= max, got {(lo, hi)}")
+    for name in ("lin_vel_x", "lin_vel_y", "yaw_rate"):
+        a, b = getattr(cfg, name)
+        if not a <= b:
+            raise ValueError(f"{name}: min {a} > max {b}")
+    if not 0.0 <= cfg.standing_prob <= 1.0:
+        raise ValueError(f"standing_prob must be in [0, 1], got {cfg.standing_prob}")
+    p = CommandParams()
+    p.interval_min, p.interval_max = float(lo), float(hi)
+    p.vx_min, p.vx_max = (float(v) for v in cfg.lin_vel_x)
+    p.vy_min, p.vy_max = (float(v) for v in cfg.lin_vel_y)
+    p.yaw_min, p.yaw_max = (float(v) for v in cfg.yaw_rate)
+    p.standing_prob = float(cfg.standing_prob)
+    p.dt = float(policy_dt)
+    return p
+
+
+@wp.func
+def interval_steps(t_min: float, t_max: float, dt: float) -> wp.vec2i:
+    """Smallest and largest whole number of steps ``k`` with ``t_min <= k * dt <= t_max`` (>= 1).
+
+    A range narrower than one step gives ``k = max(1, round(t_min / dt))`` for both.
+    """
+    k_lo = wp.max(int(wp.ceil(t_min / dt - 1.0e-4)), 1)
+    k_hi = int(wp.floor(t_max / dt + 1.0e-4))
+    if k_hi < k_lo:
+        k_lo = wp.max(int(wp.round(t_min / dt)), 1)
+        k_hi = k_lo
+    return wp.vec2i(k_lo, k_hi)
+
+
+@wp.kernel
+def _update_commands(
+    # Model:
+    params: CommandParams,
+    hand_targets: wp.array2d[wp.vec3],
+    # Data in:
+    force_in: wp.array[wp.bool],
+    # Data in/out:
+    rng_state: wp.array[wp.uint32],
+    timer: wp.array[float],
+    command: wp.array2d[float],
+):
+    i = wp.tid()
+    t = timer[i] - params.dt
+    if t >= 0.5 * params.dt and not force_in[i]:
+        timer[i] = t
+        return
+
+    s = rng_state[i]
+    # Always the same number of draws, in the same order (repeatable streams).
+    stand = wp.randf(s) < params.standing_prob
+    vx = wp.randf(s, params.vx_min, params.vx_max)
+    vy = wp.randf(s, params.vy_min, params.vy_max)
+    yaw = wp.randf(s, params.yaw_min, params.yaw_max)
+    k = wp.randi(s, 0, hand_targets.shape[0])
+    steps = interval_steps(params.interval_min, params.interval_max, params.dt)
+    n = wp.randi(s, steps[0], steps[1] + 1)
+    rng_state[i] = s
+
+    if stand:
+        vx = 0.0
+        vy = 0.0
+        yaw = 0.0
+    left = hand_targets[k, 0]
+    right = hand_targets[k, 1]
+    command[i, 0] = vx
+    command[i, 1] = vy
+    command[i, 2] = yaw
+    for c in range(3):
+        command[i, 3 + c] = left[c]
+        command[i, 6 + c] = right[c]
+    timer[i] = float(n) * params.dt
+
+
+def update_commands(
+    params: CommandParams,
+    hand_targets: wp.array2d[wp.vec3],
+    force_in: wp.array[wp.bool],
+    rng_state: wp.array[wp.uint32],
+    timer: wp.array[float],
+    command: wp.array2d[float],
+) -> None:
+    """Count the goal timers down by ``params.dt`` and resample the goals of expired or forced envs.
+
+    An env resamples when its timer drops below half a step or ``force_in`` is set: velocity and yaw
+    rate uniform in their ranges (all three zero with probability ``standing_prob``), a hand pair
+    ``hand_targets[k]`` with ``k`` uniform, and a new timer of ``k_steps * dt`` (see the module
+    docstring). A zero timer (fresh buffers) resamples on the first call. Graph-capturable.
+
+    Args:
+        params: ranges and the policy step.
+        hand_targets: reachable (left, right) hand targets, pelvis-relative, heading frame [m].
+            Shape: (K, 2) vec3, K >= 1.
+        force_in: resample now regardless of the timer. Shape: (N,) bool.
+        rng_state: per-env random state, advanced in place by resampling envs. Shape: (N,) uint32.
+        timer: time left of the current goal [s], in/out. Shape: (N,) float32.
+        command: goal rows (layout in the module docstring), in/out. Shape: (N, 9) float32.
+    """
+    n = command.shape[0]
+    dev = command.device
+    _check("command", command, wp.float32, (n, COMMAND_DIM), dev)
+    _check("hand_targets", hand_targets, wp.vec3, (None, 2), dev)
+    if hand_targets.shape[0] < 1:
+        raise ValueError("hand_targets: need at least one (left, right) pair")
+    _check("force_in", force_in, wp.bool, (n,), dev)
+    _check("rng_state", rng_state, wp.uint32, (n,), dev)
+    _check("timer", timer, wp.float32, (n,), dev)
+    wp.launch(
+        _update_commands,
+        dim=n,
+        inputs=[params, hand_targets, force_in],
+        outputs=[rng_state, timer, command],
+        device=dev,
+    )
+
+
+def _check(name: str, arr, dtype, shape: tuple[int | None, ...], device) -> None:
+    """Raise ``ValueError`` unless ``arr`` is a Warp array of ``dtype`` and ``shape`` (None: any) on ``device``."""
+    if not isinstance(arr, wp.array):
+        raise ValueError(f"{name}: expected a wp.array, got {type(arr).__name__}")
+    if arr.dtype != dtype:
+        raise ValueError(f"{name}: dtype {wp.types.type_repr(arr.dtype)}, expected {wp.types.type_repr(dtype)}")
+    if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape, strict=False)):
+        want = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
+        raise ValueError(f"{name}: shape {tuple(arr.shape)}, expected {want}")
+    if arr.device != device:
+        raise ValueError(f"{name}: on device {arr.device}, expected {device}")
+
+
+# --------------------------------------------------------------------------------------------
+# Default reachable set of hand targets (host side, C MuJoCo)
+
+
+def default_hand_targets(
+    num: int,
+    seed: int,
+    *,
+    torso_margin: float = 0.05,
+    min_hand_distance: float = 0.1,
+) -> np.ndarray:
+    """A reachable set of (left, right) hand positions relative to the pelvis, heading frame [m].
+
+    Made by forward kinematics, so every target is reachable by construction: the pelvis is placed
+    at the origin, upright (its heading frame is the world frame), the legs and the torso joint
+    at the default pose; the 8 arm joints are drawn uniformly within the H1's joint limits; C
+    MuJoCo's ``mj_kinematics`` gives the hand sites. A draw is rejected when a hand lies inside the
+    torso box geom grown by ``torso_margin`` [m], below the pelvis (z < 0), or when the two hands
+    are closer than ``min_hand_distance`` [m]; draws continue until ``num`` pairs are accepted.
+    Deterministic for a given ``seed``.
+
+    Returns:
+        Shape: (num, 2, 3) float32; ``[k, 0]`` left hand, ``[k, 1]`` right hand.
+    """
+    import mujoco
+
+    from warploco import robot
+
+    if num < 1:
+        raise ValueError(f"num must be >= 1, got {num}")
+    m = robot.compile_model()
+    d = mujoco.MjData(m)
+    arm = [j for j in robot.JOINT_NAMES if "shoulder" in j or "elbow" in j]
+    adr = np.array([m.joint(j).qposadr[0] for j in arm])
+    lo = np.array([m.joint(j).range[0] for j in arm])
+    hi = np.array([m.joint(j).range[1] for j in arm])
+    sites = [m.site(s).id for s in robot.HAND_SITES]
+    pelvis = m.body(robot.ROOT_BODY).id
+    box = m.geom("torso").id
+    half = m.geom_size[box] + torso_margin
+
+    base = robot.standing_qpos()
+    base[:3] = 0.0
+    rng = np.random.default_rng(seed)
+    out = np.empty((num, 2, 3), dtype=np.float64)
+    count = 0
+    max_draws = 1000 * num + 10_000
+    for _ in range(max_draws):
+        d.qpos[:] = base
+        d.qpos[adr] = rng.uniform(lo, hi)
+        mujoco.mj_kinematics(m, d)
+        hands = d.site_xpos[sites] - d.xpos[pelvis]
+        local = (hands - (d.geom_xpos[box] - d.xpos[pelvis])) @ d.geom_xmat[box].reshape(3, 3)
+        in_torso = np.all(np.abs(local) <= half, axis=1).any()
+        if in_torso or hands[:, 2].min() < 0.0 or np.linalg.norm(hands[0] - hands[1]) < min_hand_distance:
+            continue
+        out[count] = hands
+        count += 1
+        if count == num:
+            return out.astype(np.float32)
+    raise RuntimeError(f"only {count} of {num} hand targets accepted after {max_draws} draws")
+
+
+def interval_step_range(interval: tuple[float, float], policy_dt: float) -> tuple[int, int]:
+    """Host copy of the kernel's :func:`interval_steps`: (fewest, most) policy steps per goal."""
+    t_min, t_max = interval
+    k_lo = max(math.ceil(np.float32(t_min) / np.float32(policy_dt) - 1.0e-4), 1)
+    k_hi = math.floor(np.float32(t_max) / np.float32(policy_dt) + 1.0e-4)
+    if k_hi < k_lo:
+        k_lo = k_hi = max(math.floor(np.float32(t_min) / np.float32(policy_dt) + 0.5), 1)
+    return int(k_lo), int(k_hi)

@@ -1,0 +1,81 @@
+"""Typed PPO / runner configuration, converted to rsl-rl's dict at the boundary (:func:`to_rsl_rl`)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+
+@dataclass(kw_only=True)
+class PolicyCfg:
+    """Actor and critic MLPs (rsl-rl ``MLPModel``)."""
+
+    actor_hidden_dims: tuple[int, ...] = (512, 256, 128)
+    critic_hidden_dims: tuple[int, ...] = (512, 256, 128)
+    activation: str = "elu"
+    init_noise_std: float = 1.0
+    """Initial action standard deviation of the Gaussian policy."""
+    obs_normalization: bool = True
+    """Empirical observation normalisation (running mean/std) in both networks."""
+
+
+@dataclass(kw_only=True)
+class PPOCfg:
+    """rsl-rl PPO hyper-parameters (names as in ``rsl_rl.algorithms.PPO``)."""
+
+    num_learning_epochs: int = 5
+    num_mini_batches: int = 4
+    clip_param: float = 0.2
+    gamma: float = 0.99
+    lam: float = 0.95
+    value_loss_coef: float = 1.0
+    entropy_coef: float = 0.005
+    learning_rate: float = 1.0e-3
+    max_grad_norm: float = 1.0
+    use_clipped_value_loss: bool = True
+    schedule: str = "adaptive"
+    desired_kl: float = 0.01
+
+
+@dataclass(kw_only=True)
+class RunnerCfg:
+    """rsl-rl ``OnPolicyRunner`` settings."""
+
+    num_steps_per_env: int = 24
+    """Rollout length per env per iteration (policy steps)."""
+    max_iterations: int = 1500
+    save_interval: int = 100
+    """Iterations between checkpoints."""
+    logger: str = "tensorboard"
+    policy: PolicyCfg = field(default_factory=PolicyCfg)
+    algorithm: PPOCfg = field(default_factory=PPOCfg)
+    check_for_nan: bool = True
+
+
+def to_rsl_rl(cfg: RunnerCfg) -> dict[str, Any]:
+    """The ``train_cfg`` dict ``rsl_rl.runners.OnPolicyRunner`` expects (rsl-rl 5.x layout)."""
+    p = cfg.policy
+    dist = {"class_name": "GaussianDistribution", "init_std": p.init_noise_std, "std_type": "scalar"}
+    return {
+        "num_steps_per_env": cfg.num_steps_per_env,
+        "max_iterations": cfg.max_iterations,
+        "save_interval": cfg.save_interval,
+        "logger": cfg.logger,
+        "check_for_nan": cfg.check_for_nan,
+        "obs_groups": {"actor": ["policy"], "critic": ["critic"]},
+        "actor": {
+            "class_name": "MLPModel",
+            "hidden_dims": list(p.actor_hidden_dims),
+            "activation": p.activation,
+            "obs_normalization": p.obs_normalization,
+            "distribution_cfg": dist,
+        },
+        "critic": {
+            "class_name": "MLPModel",
+            "hidden_dims": list(p.critic_hidden_dims),
+            "activation": p.activation,
+            "obs_normalization": p.obs_normalization,
+        },
+        "algorithm": {"class_name": "PPO", **dataclasses.asdict(cfg.algorithm)},
+    }
