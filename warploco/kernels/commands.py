@@ -26,6 +26,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 import warp as wp
 
+from warploco.kernels._validate import check_array as _check
+
 if TYPE_CHECKING:  # no runtime import: envs/ imports the kernels
     from warploco.envs.config import CommandCfg
 
@@ -190,19 +192,6 @@ def update_commands(
         outputs=[rng_state, timer, command],
         device=dev,
     )
-
-
-def _check(name: str, arr, dtype, shape: tuple[int | None, ...], device) -> None:
-    """Raise ``ValueError`` unless ``arr`` is a Warp array of ``dtype`` and ``shape`` (None: any) on ``device``."""
-    if not isinstance(arr, wp.array):
-        raise ValueError(f"{name}: expected a wp.array, got {type(arr).__name__}")
-    if arr.dtype != dtype:
-        raise ValueError(f"{name}: dtype {wp.types.type_repr(arr.dtype)}, expected {wp.types.type_repr(dtype)}")
-    if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape, strict=False)):
-        want = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
-        raise ValueError(f"{name}: shape {tuple(arr.shape)}, expected {want}")
-    if arr.device != device:
-        raise ValueError(f"{name}: on device {arr.device}, expected {device}")
 
 
 # --------------------------------------------------------------------------------------------

@@ -15,7 +15,7 @@ from __future__ import annotations
 import warp as wp
 
 from warploco.kernels import math as km
-from warploco.kernels.control import check_array
+from warploco.kernels._validate import check_array
 
 wp.set_module_options({"enable_backward": False})
 

@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING
 import warp as wp
 
 from warploco.kernels import math as km
+from warploco.kernels._validate import check_array as _check
 from warploco.robot import END_EFFECTOR_SITES, NUM_JOINTS
 
 if TYPE_CHECKING:  # no runtime import: envs/ imports the kernels
@@ -232,16 +233,3 @@ def compute_observations(
         outputs=[policy_out, critic_out],
         device=dev,
     )
-
-
-def _check(name: str, arr, dtype, shape: tuple[int | None, ...], device) -> None:
-    """Raise ``ValueError`` unless ``arr`` is a Warp array of ``dtype`` and ``shape`` (None: any) on ``device``."""
-    if not isinstance(arr, wp.array):
-        raise ValueError(f"{name}: expected a wp.array, got {type(arr).__name__}")
-    if arr.dtype != dtype:
-        raise ValueError(f"{name}: dtype {wp.types.type_repr(arr.dtype)}, expected {wp.types.type_repr(dtype)}")
-    if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape, strict=False)):
-        want = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
-        raise ValueError(f"{name}: shape {tuple(arr.shape)}, expected {want}")
-    if arr.device != device:
-        raise ValueError(f"{name}: on device {arr.device}, expected {device}")

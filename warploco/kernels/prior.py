@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import warp as wp
 
+from warploco.kernels._validate import check_array as _check
 from warploco.robot import END_EFFECTOR_SITES, NUM_JOINTS
 
 if TYPE_CHECKING:  # no runtime import: envs/ imports the kernels
@@ -301,16 +302,3 @@ def prior_library(q: np.ndarray, ee_pos_h: np.ndarray, cfg: PriorCfg) -> np.ndar
         raise ValueError(f"max_frames must be >= 1, got {cfg.max_frames}")
     idx = np.unique(np.linspace(0, t - 1, min(t, cfg.max_frames)).round().astype(np.int64))
     return library_features(np.asarray(q)[idx], np.asarray(ee_pos_h)[idx], cfg.joint_weight, cfg.ee_weight)
-
-
-def _check(name: str, arr, dtype, shape: tuple[int | None, ...], device) -> None:
-    """Raise ``ValueError`` unless ``arr`` is a Warp array of ``dtype`` and ``shape`` (None: any) on ``device``."""
-    if not isinstance(arr, wp.array):
-        raise ValueError(f"{name}: expected a wp.array, got {type(arr).__name__}")
-    if arr.dtype != dtype:
-        raise ValueError(f"{name}: dtype {wp.types.type_repr(arr.dtype)}, expected {wp.types.type_repr(dtype)}")
-    if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape, strict=False)):
-        want = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
-        raise ValueError(f"{name}: shape {tuple(arr.shape)}, expected {want}")
-    if arr.device != device:
-        raise ValueError(f"{name}: on device {arr.device}, expected {device}")

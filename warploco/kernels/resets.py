@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING
 import warp as wp
 
 from warploco.kernels import math as km
-from warploco.kernels.control import check_array
+from warploco.kernels._validate import check_array
 
 if TYPE_CHECKING:
     from warploco.envs.config import ResetCfg
