@@ -65,8 +65,70 @@ def demo(
     _demo.run(device=device, out=out, num_envs=num_envs, steps=steps, seed=seed)
 
 
+def synth(out: Path, seed: int = 0) -> None:
+    """Write the procedural AMASS-format (SMPL-H, 120 Hz) clip set to OUT/Synthetic/.
+
+    Args:
+        out: Output folder (an AMASS-like root).
+        seed: Random seed (cadence, amplitudes, start heading, gait phase).
+    """
+    from warploco.imitation import synthetic
+
+    paths = synthetic.generate_clips(out, seed=seed)
+    log.info("wrote %d clips to %s", len(paths), Path(out) / "Synthetic")
+
+
+def retarget(
+    amass_root: Path,
+    out: Path,
+    clips: list[str] = ["**/*_poses.npz", "**/*_stageii.npz"],  # noqa: B006 (tyro default)
+    device: str | None = None,
+    strict: bool = False,
+    body_model: Path | None = None,
+) -> None:
+    """Retarget AMASS clips to the H1: write the motion library OUT (.npz) and OUT's .report.json,
+    and print the per-clip quality table.
+
+    Args:
+        amass_root: AMASS root folder.
+        out: Motion library file to write (.npz); the report goes next to it (lib.report.json).
+        clips: Clip files relative to the root: globs and/or list files (one path or glob per line).
+        device: `cpu`, `cuda:0`, ... (default: CUDA when present, else CPU).
+        strict: Fail on the first bad clip instead of skipping it.
+        body_model: SMPL-H / SMPL-X body-model .npz (J_regressor, v_template, shapedirs) for each
+            clip's exact skeleton (default: the neutral mean-shape skeleton).
+    """
+    import json
+
+    from warploco.imitation import amass
+    from warploco.imitation import retarget as _retarget
+    from warploco.robot import write_text_atomic
+
+    out = Path(out)
+    if out.suffix != ".npz":
+        log.error("--out %s: the motion library must be an .npz file", out)
+        sys.exit(2)
+    try:
+        paths = amass.select_clips(amass_root, clips)
+        result = _retarget.retarget_files(
+            paths, amass_root=amass_root, device=device, strict=strict, body_model=body_model
+        )
+    except (ValueError, RuntimeError) as exc:  # bad inputs (ClipError, BodyModelError are ValueErrors)
+        log.error("%s", exc)
+        sys.exit(1)
+    print(_retarget.format_table(result.report))
+    if result.library is None:
+        log.error("no clip could be retargeted; nothing written")
+        sys.exit(1)
+    report = json.dumps(result.report, indent=2)
+    result.library.save(out)
+    write_text_atomic(out.with_suffix(".report.json"), report + "\n")
+    log.info("wrote %s (%d clips, %d frames) and %s", out, result.library.num_clips, result.library.num_frames,
+             out.with_suffix(".report.json"))  # fmt: skip
+
+
 def _commands() -> dict:
-    return {"assets": assets, "demo": demo}
+    return {"assets": assets, "demo": demo, "synth": synth, "retarget": retarget}
 
 
 def main(argv: Annotated[list[str] | None, tyro.conf.Suppress] = None) -> None:

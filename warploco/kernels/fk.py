@@ -12,6 +12,11 @@ from the inputs directly. Body indices here exclude MuJoCo's world body (pelvis 
 Tables come from a :class:`~warploco.robot.RobotDescription` (:func:`fk_model`) or a compiled
 ``MjModel`` (:func:`fk_model_from_mjmodel`); both give the same numbers for the H1. Key points
 (``points``) are (body, offset) pairs: the end-effector sites by default, or whatever IK needs.
+
+Public launchers: :func:`forward_kinematics` (root pose + joint angles: the differentiable path for
+the pretraining loss, whose adjoints land in ``root_pos.grad``, ``root_quat.grad``, ``joint_q.grad``),
+:func:`forward_kinematics_qpos` (MuJoCo qpos rows), :func:`fk_numpy` (host convenience), and
+:class:`PointIK`, batched point-target inverse kinematics on the same tables (the retargeter's solver).
 """
 
 from __future__ import annotations
@@ -490,6 +495,7 @@ def _ik_kernel(njoint: int, maxchain: int):
         solve: int,
         lam_min: float,
         lam_max: float,
+        rtol: float,
         # Data in/out (candidate: read, then replaced by the next one; accepted state):
         cand_root_pos: wp.array[wp.vec3],
         cand_root_quat: wp.array[wp.quat],
@@ -502,6 +508,7 @@ def _ik_kernel(njoint: int, maxchain: int):
         points: wp.array2d[wp.vec3],
         cost: wp.array[float],
         lam: wp.array[float],
+        done: wp.array[int],
     ):
         w = wp.tid()
         npoint = point_body.shape[0]
@@ -515,6 +522,8 @@ def _ik_kernel(njoint: int, maxchain: int):
             c += reg_in[j] * e * e
         c = 0.5 * c
         if c <= cost[w]:
+            if cost[w] - c <= rtol * c:
+                done[w] = 1  # converged: a step that lowers the cost by less than rtol (relative)
             cost[w] = c
             lam[w] = wp.max(lam[w] * 0.3, lam_min)
             root_pos[w] = cand_root_pos[w]
@@ -528,7 +537,9 @@ def _ik_kernel(njoint: int, maxchain: int):
                 points[w, k] = cand_points_in[w, k]
         else:
             lam[w] = wp.min(lam[w] * 5.0, lam_max)
-        if solve == 0:
+            if lam[w] >= lam_max:
+                done[w] = 1  # no descent step left
+        if solve == 0 or done[w] != 0:
             return
 
         # Normal equations at the accepted state.
@@ -634,6 +645,7 @@ class PointIK:
         self.cand = fk_data(model, nworld)
         self.cost = wp.zeros(nworld, dtype=wp.float32, device=dev)
         self.lam = wp.zeros(nworld, dtype=wp.float32, device=dev)
+        self.done = wp.zeros(nworld, dtype=wp.int32, device=dev)
         self._lower = wp.array(model.joint_range[:, 0].astype(np.float32), device=dev)
         self._upper = wp.array(model.joint_range[:, 1].astype(np.float32), device=dev)
         jnt = model.body_jnt.numpy()
@@ -651,6 +663,7 @@ class PointIK:
         lam_init: float = 1.0e-2,
         lam_min: float = 1.0e-6,
         lam_max: float = 1.0e6,
+        rtol: float = 1.0e-5,
     ) -> FkData:
         """Run ``iterations`` LM steps from the initial guess in ``self.cand`` (``root_pos``,
         ``root_quat``, ``joint_q``; joint angles must lie inside the limits).
@@ -660,6 +673,8 @@ class PointIK:
             weight: Key point weights [1/m^2] (0 = ignored). Shape: (nworld, npoint).
             qref: Reference joint angles of the regulariser [rad]. Shape: (nworld, njoint).
             reg: Regulariser weight per joint [1/rad^2]. Shape: (njoint,).
+            rtol: A world stops iterating once an accepted step lowers its cost by less than ``rtol``
+                (relative), or when its damping reaches ``lam_max``.
 
         Returns:
             ``self.cur``: the accepted solution (root pose, joint angles, body poses, key points);
@@ -676,6 +691,7 @@ class PointIK:
                 raise ValueError(f"PointIK.solve: {name} shape {arr.shape}, expected {shape}")
         self.cost.fill_(1.0e30)
         self.lam.fill_(lam_init)
+        self.done.zero_()
         cur, cand = self.cur, self.cand
         for it in range(iterations + 1):
             forward_kinematics(m, cand.root_pos, cand.root_quat, cand.joint_q, cand)
@@ -685,9 +701,10 @@ class PointIK:
                 inputs=[
                     m.body_parent, m.body_jnt, m.jnt_axis, m.jnt_anchor, m.point_body, self._lower, self._upper,
                     target, weight, qref, reg, cand.xpos, cand.xquat, cand.points,
-                    int(it < iterations), lam_min, lam_max,
+                    int(it < iterations), lam_min, lam_max, rtol,
                     cand.root_pos, cand.root_quat, cand.joint_q,
-                    cur.root_pos, cur.root_quat, cur.joint_q, cur.xpos, cur.xquat, cur.points, self.cost, self.lam,
+                    cur.root_pos, cur.root_quat, cur.joint_q, cur.xpos, cur.xquat, cur.points,
+                    self.cost, self.lam, self.done,
                 ],
                 device=m.device,
             )  # fmt: skip

@@ -1,0 +1,163 @@
+"""imitation/retarget.py: shape fit and targets, contacts, smoothing, and the acceptance numbers on the
+synthetic set (run with ``-s`` to see the quality table)."""
+
+import numpy as np
+import pytest
+
+from warploco import robot
+from warploco.imitation import amass, retarget, smpl, synthetic
+from warploco.imitation import rotations as rot
+
+
+def _standing_t_pose(n=6, yaw=0.7, fps=50.0):
+    """A human standing still in the SMPL rest pose (T-pose), facing ``yaw``."""
+    r = rot.quat_to_matrix(rot.axis_angle_to_quat(np.array([0.0, 0.0, yaw]))) @ smpl.SMPL_TO_ROBOT
+    root = np.tile(rot.matrix_to_axis_angle(r), (n, 1))
+    skel = smpl.Skeleton.neutral()
+    pos, quat = smpl.forward_kinematics(skel, root, np.zeros((n, 21, 3)), np.tile([1.0, 2.0, 0.9], (n, 1)))
+    return smpl.HumanMotion("tpose", "tpose.npz", fps, pos, quat, np.zeros(16), "neutral"), yaw
+
+
+@pytest.fixture(scope="module")
+def model(cpu):
+    return retarget.ik_model(device=cpu)
+
+
+def test_scale_is_the_leg_length_ratio(model):
+    rest = retarget.robot_rest_keypoints(model)
+    human = smpl.rest_pose_positions(smpl.Skeleton.neutral())
+    s = retarget.fit_scale(human, rest)
+    j = smpl.JOINT_INDEX
+    names = model.point_names
+    for side in ("left", "right"):
+        h = np.linalg.norm(human[j[f"{side}_ankle"]] - human[j[f"{side}_hip"]])
+        r = np.linalg.norm(rest[names.index(f"{side}_ankle")] - rest[names.index(f"{side}_hip")])
+        assert abs(s * h - r) / r < 0.02
+    assert 1.0 < s < 1.1
+
+
+def test_rest_pose_targets_are_the_robot_t_pose(cpu, model):
+    """A human in the SMPL rest pose gives targets that are the H1's T-pose key points (re-posed
+    rigidly), and the IK puts the H1 in that T-pose."""
+    motion, yaw = _standing_t_pose()
+    rest = retarget.robot_rest_keypoints(model)
+    s = retarget.fit_scale(smpl.rest_pose_positions(smpl.Skeleton.neutral()), rest)
+    targets, _, root_quat = retarget.build_targets(motion, rest, s)
+    rz = rot.axis_angle_to_quat(np.array([0.0, 0.0, yaw]))
+    rel = targets - targets[:, :1]
+    np.testing.assert_allclose(rel, np.broadcast_to(rot.quat_rotate(rz, rest), rel.shape), atol=1e-9)
+    np.testing.assert_allclose(np.abs(rot.quat_mul(rot.quat_conj(rz), root_quat[0]))[0], 1.0, atol=1e-9)
+    balls = [model.point_names.index(n) for n in ("left_ball", "right_ball")]
+    np.testing.assert_allclose(targets[:, balls, 2], robot.FOOT_CAPSULE_RADIUS, atol=1e-9)
+
+    res = retarget.retarget_motions([motion], device=cpu)
+    lib = res.library
+    t_pose = np.zeros(robot.NUM_JOINTS)
+    for name, val in retarget.T_POSE.items():
+        t_pose[robot.JOINT_NAMES.index(name)] = val
+    np.testing.assert_allclose(lib.q, np.broadcast_to(t_pose, lib.q.shape), atol=0.05)
+    assert res.report["clips"][0]["kp_err_max"] < 5e-3
+    assert res.report["clips"][0]["penetration"] < 1e-3
+
+
+def test_smooth_keeps_linear_trends_and_damps_noise(rng):
+    t = np.arange(50, dtype=np.float64)[:, None]
+    line = 0.3 * t - 2.0
+    np.testing.assert_allclose(retarget.smooth(line, 1.5), line, atol=1e-12)
+    noisy = line + rng.normal(scale=0.1, size=line.shape)
+    rms = lambda x: float(np.sqrt(np.mean(x**2)))  # noqa: E731
+    inner = slice(5, -5)  # odd reflection pins the end values
+    assert rms((retarget.smooth(noisy, 1.5) - line)[inner]) < 0.6 * rms((noisy - line)[inner])
+    np.testing.assert_array_equal(retarget.smooth(line, 0.0), line)
+
+
+@pytest.fixture(scope="module")
+def synthetic_set(tmp_path_factory):
+    root = tmp_path_factory.mktemp("amass")
+    return root, synthetic.generate_clips(root, seed=0)
+
+
+def test_stance_balls_locked_on_the_ground(synthetic_set, model):
+    root, paths = synthetic_set
+    motion = smpl.motion_from_clip(amass.load_clip(root / "Synthetic" / "walk_1p0_poses.npz", root=root))
+    rest = retarget.robot_rest_keypoints(model)
+    targets, weights, _ = retarget.build_targets(motion, rest, 1.03)
+    src = motion.joint_pos[:, [smpl.JOINT_INDEX["left_foot"], smpl.JOINT_INDEX["right_foot"]]]
+    stance = retarget.stance_mask(src, motion.fps, height=0.03, speed=0.2)
+    runs = 0
+    for f, side in enumerate(("left", "right")):
+        b = model.point_names.index(f"{side}_ball")
+        for s0, s1 in retarget._runs(stance[:, f]):
+            np.testing.assert_allclose(targets[s0:s1, b], np.broadcast_to(targets[s0, b], (s1 - s0, 3)), atol=1e-9)
+            assert abs(targets[s0, b, 2] - robot.FOOT_CAPSULE_RADIUS) < 1e-9
+            assert np.all(weights[s0:s1, b] > weights[s0:s1, 0])
+            runs += 1
+    assert runs >= 6  # a 6 s walk has several steps per foot
+
+
+def test_retarget_synthetic_set_meets_acceptance(synthetic_set, cpu):
+    """Issue 4 acceptance on the synthetic set: mean key-point error <= 5 cm, 0 joint-limit violations,
+    foot skate <= 3 cm/s on stance frames (source skate beside it), penetration <= 1 cm."""
+    root, paths = synthetic_set
+    res = retarget.retarget_files(paths, amass_root=root, device=cpu)
+    print("\n" + retarget.format_table(res.report))
+    assert not res.report["skipped"]
+    clips = res.report["clips"]
+    assert len(clips) == len(paths) == res.library.num_clips
+    s = res.report["summary"]
+    assert s["kp_err_mean"] <= 0.05
+    assert s["limit_violations"] == 0 and s["limit_violation_max"] == 0.0
+    for c in clips:
+        assert c["kp_err_mean"] <= 0.05, c["name"]
+        assert c["foot_skate"] <= 0.03, c["name"]
+        assert c["penetration"] <= 0.01, c["name"]
+    lib = res.library
+    lo, hi = robot.H1.joint_array("range").T
+    assert np.all(lib.q >= lo) and np.all(lib.q <= hi)
+    np.testing.assert_allclose(lib.metrics["foot_skate"], [c["foot_skate"] for c in clips])
+    assert lib.fps == 50.0 and lib.num_frames == sum(c["frames"] for c in clips)
+
+
+def test_a_bad_clip_is_skipped_unless_strict(cpu):
+    good, _ = _standing_t_pose(n=4)
+    bad, _ = _standing_t_pose(n=4)
+    bad.source, bad.name = "bad.npz", "bad"
+    bad.joint_pos[2, 5] = np.nan
+    res = retarget.retarget_motions([bad, good], device=cpu)
+    assert [c["name"] for c in res.report["clips"]] == ["tpose"]
+    assert res.report["skipped"][0]["source"] == "bad.npz" and "NaN" in res.report["skipped"][0]["error"]
+    assert res.library.num_clips == 1
+    with pytest.raises(ValueError, match="bad.npz: field 'joint_pos'"):
+        retarget.retarget_motions([bad, good], device=cpu, strict=True)
+    with pytest.raises(ValueError, match="no clips"):
+        retarget.retarget_motions([], device=cpu)
+    with pytest.raises(ValueError, match="empty clip list"):
+        retarget.retarget_files([], device=cpu)
+
+
+def test_body_model_skeleton_sets_the_scale_per_clip(synthetic_set, tmp_path, cpu):
+    """With a body model, each clip's skeleton comes from its betas, and the scale is fitted per clip:
+    a subject 10 % larger (betas[0] = 1 on a model whose first shape direction scales it) gets a
+    scale 10 % smaller."""
+    root, _ = synthetic_set
+    joints = smpl.rest_joint_positions(smpl.Skeleton.neutral())
+    shapedirs = np.zeros((smpl.NUM_JOINTS, 3, 16))
+    shapedirs[:, :, 0] = 0.1 * joints
+    model_path = tmp_path / "body_model.npz"
+    np.savez(model_path, J_regressor=np.eye(smpl.NUM_JOINTS), v_template=joints, shapedirs=shapedirs)
+    src = root / "Synthetic" / "stand_poses.npz"
+    with np.load(src) as d:
+        fields = dict(d)
+    fields["betas"] = np.zeros(16)
+    fields["betas"][0] = 1.0
+    big = tmp_path / "big_poses.npz"
+    np.savez(big, **fields)
+    res = retarget.retarget_files([src, big], amass_root=root, device=cpu, body_model=model_path)
+    s_neutral, s_big = (c["scale"] for c in res.report["clips"])
+    neutral = retarget.fit_scale(
+        smpl.rest_pose_positions(smpl.Skeleton.neutral()), retarget.robot_rest_keypoints(retarget.ik_model())
+    )
+    assert s_neutral == pytest.approx(neutral, rel=1e-9)
+    assert s_big == pytest.approx(neutral / 1.1, rel=1e-9)
+    with pytest.raises(ValueError, match="body model"):
+        retarget.retarget_files([src], device=cpu, body_model=tmp_path / "missing.npz")

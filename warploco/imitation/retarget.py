@@ -1,0 +1,658 @@
+"""Human motion (SMPL joints, :class:`~warploco.imitation.smpl.HumanMotion`) -> H1 motion library.
+
+Pipeline, batched over every frame of every clip at once:
+
+1. **Shape fit.** The H1's key points (:data:`H1_KEYPOINTS`: pelvis, hips, knees, ankles, foot sites,
+   balls of the feet, shoulders, elbows, hand sites) are matched to SMPL joints. A global scale
+   ``s`` is fitted by least squares between the human rest pose (``rest_pose_positions``, a T-pose)
+   and the H1 in its T-pose (:data:`T_POSE`) over the leg bones (thigh, shank): they set the stride
+   length and pelvis height, so stance feet stay consistent with the scaled root motion. The robot's
+   own bone vectors (parent key point -> key point, rest pose) replace the human's: the target of a
+   key point is its parent's target plus the robot rest bone rotated by the human joint that
+   orients it (e.g. knee = hip + R_hip(t) (robot thigh)); the pelvis target is the human pelvis
+   path scaled by ``s``. The targets are thus the human motion re-posed on the robot's proportions.
+2. **Contacts and grounding.** Stance frames of each foot are the source's (the SMPL ball of the
+   foot low and slow, the criterion of :func:`warploco.imitation.synthetic.foot_skate`). Targets are
+   shifted vertically so the stance balls (the H1's toe-capsule axis, its pivot in heel rise) lie on
+   the ground (at the capsule radius); during each stance the ball target is locked at its mean
+   ground position and weighted up. The lock's correction moves the whole body (the stance feet's
+   mean) and the foot's own points (the rest), interpolated across swings, so no target jumps.
+3. **IK.** :class:`warploco.kernels.fk.PointIK` (Warp Levenberg-Marquardt, analytic Jacobian, hard
+   joint limits) solves all frames in parallel from a per-frame guess (root from the human pelvis
+   pose, joints at the default pose, a weak pull toward it). The solution is smoothed in time
+   (Gaussian, ``smooth_sigma`` frames) and a second IK pass starts from the smoothed trajectory,
+   regularised toward it: every frame is warm-started from its neighbours without serialising
+   the frames (which would forfeit the GPU's parallelism).
+4. **Post.** Frames whose lowest geom point is below the floor are lifted (smoothly); quality is
+   measured (:func:`clip_metrics`) and the library is built with velocities by finite differences.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from warploco import robot
+from warploco.imitation import rotations as rot
+from warploco.imitation.motion_lib import MotionLibrary
+from warploco.imitation.smpl import JOINT_INDEX, SMPL_TO_ROBOT, HumanMotion, Skeleton, rest_pose_positions
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, kw_only=True)
+class KeyPoint:
+    """A robot point with an IK target built from the human motion."""
+
+    name: str
+    body: str
+    """Robot body carrying the point."""
+    offset: tuple[float, float, float]
+    """Point in the body frame [m]."""
+    human: str | None
+    """SMPL joint at the same place (scale fit, contacts), or None."""
+    parent: str | None
+    """Key point whose target this one hangs from (None: the root, which follows the human pelvis)."""
+    frame: str
+    """SMPL joint whose world rotation orients the robot's rest bone parent -> this point."""
+    weight: float = 1.0
+    """IK weight [1/m^2]."""
+
+
+_SIDE_TABLE = (
+    # name, body, offset [m], human joint, parent key point, orienting joint, weight; "~" = "left_" / "right_"
+    ("~hip", "~hip_roll_link", (0.0, 0.0, 0.0), "~hip", "pelvis", "pelvis", 1.0),
+    ("~knee", "~knee_link", (0.0, 0.0, 0.0), "~knee", "~hip", "~hip", 1.0),
+    ("~ankle", "~ankle_link", (0.0, 0.0, 0.0), "~ankle", "~knee", "~knee", 1.0),
+    ("~foot", "~ankle_link", (0.05, 0.0, -0.056), None, "~ankle", "~ankle", 1.0),  # the foot site
+    ("~ball", "~ankle_link", (0.14, 0.0, -0.056), "~foot", "~ankle", "~ankle", 1.0),  # toe axis; SMPL "foot" = ball
+    ("~shoulder", "~shoulder_roll_link", (0.0, 0.0, 0.0), "~shoulder", "pelvis", "spine3", 1.0),
+    ("~elbow", "~elbow_link", (0.0, 0.0, 0.0), "~elbow", "~shoulder", "~shoulder", 1.0),
+    ("~hand", "~elbow_link", (0.28, 0.0, -0.015), "~wrist", "~elbow", "~elbow", 2.0),  # the hand site
+)
+
+
+def _side(s: str) -> tuple[KeyPoint, ...]:
+    def sub(x):
+        return None if x is None else x.replace("~", f"{s}_")
+
+    return tuple(
+        KeyPoint(name=sub(n), body=sub(b), offset=o, human=sub(h), parent=sub(p), frame=sub(f), weight=w)
+        for n, b, o, h, p, f, w in _SIDE_TABLE
+    )
+
+
+H1_KEYPOINTS: tuple[KeyPoint, ...] = (
+    KeyPoint(name="pelvis", body="pelvis", offset=(0, 0, 0), human="pelvis", parent=None, frame="pelvis"),
+    *_side("left"),
+    *_side("right"),
+)
+"""SMPL -> H1 correspondences (fact sheet; hands = the hand sites, feet = foot sites and balls)."""
+
+T_POSE: dict[str, float] = {"left_shoulder_roll": math.pi / 2, "right_shoulder_roll": -math.pi / 2}
+T_POSE.update({"left_elbow": math.pi / 2, "right_elbow": math.pi / 2})
+"""Joint angles [rad] (others 0) putting the H1 in the SMPL rest pose: arms straight out sideways."""
+
+FOOT_SITES_AND_BALLS = ("left_foot", "right_foot", "left_ball", "right_ball")
+"""Robot points whose stance speed is the reported foot skate."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class RetargetConfig:
+    """Retargeting settings (defaults: the H1)."""
+
+    keypoints: tuple[KeyPoint, ...] = H1_KEYPOINTS
+    scale_bones: tuple[str, ...] = ("left_knee", "right_knee", "left_ankle", "right_ankle")
+    """Key points whose rest bone (parent -> point) fits the global scale (thigh and shank)."""
+    iterations: int = 25
+    """LM iterations of the first IK pass."""
+    refine_iterations: int = 10
+    """LM iterations of the second pass (warm-started from the smoothed first pass)."""
+    reg_default: float = 1.0e-4
+    """First pass: pull toward the default pose [1/rad^2] (resolves redundancy, e.g. a straight arm's yaw)."""
+    reg_smooth: float = 1.0e-2
+    """Second pass: pull toward the smoothed first pass [1/rad^2]."""
+    smooth_sigma: float = 1.0
+    """Gaussian smoothing of joint angles and root pose [frames] (0: none)."""
+    stance_height: float = 0.03
+    """Contact: SMPL ball of the foot less than this above its lowest point in the clip [m] ..."""
+    stance_speed: float = 0.2
+    """... and slower than this horizontally [m/s]."""
+    stance_weight: float = 10.0
+    """Weight multiplier of a locked stance ball."""
+    body_follows_feet_xy: float = 1.0
+    """Share of the stance feet's horizontal lock correction applied to the whole body (the vertical one always is)."""
+    max_batch_frames: int = 262_144
+    """Frames solved together (memory bound: about 2 kB per frame)."""
+
+
+@dataclass
+class RetargetResult:
+    """A motion library and its quality report (``report["clips"]``: one dict per clip)."""
+
+    library: MotionLibrary | None
+    report: dict = field(default_factory=dict)
+
+
+# --------------------------------------------------------------------------------------------
+# Shape fit and targets
+
+
+def ik_model(config: RetargetConfig = RetargetConfig(), device=None):
+    """:class:`~warploco.kernels.fk.FkModel` of the H1 whose points are ``config.keypoints``."""
+    from warploco.kernels import fk
+
+    return fk.fk_model(robot.H1, points=[(k.name, k.body, k.offset) for k in config.keypoints], device=device)
+
+
+def robot_rest_keypoints(model) -> np.ndarray:
+    """Key points of the H1 in :data:`T_POSE`, root at the origin, identity orientation. Shape: (K, 3)."""
+    from warploco.kernels import fk
+
+    qpos = np.zeros((1, model.nq))
+    qpos[0, 3] = 1.0
+    for name, val in T_POSE.items():
+        qpos[0, 7 + model.joint_names.index(name)] = val
+    return fk.fk_numpy(model, qpos)[2][0]
+
+
+def fit_scale(human_rest: np.ndarray, robot_rest: np.ndarray, config: RetargetConfig = RetargetConfig()) -> float:
+    """Least-squares ``s`` minimising sum |robot bone - s human bone|^2 over ``config.scale_bones``.
+
+    Args:
+        human_rest: (22, 3) human rest pose [m], robot-like frame (``rest_pose_positions``).
+        robot_rest: (K, 3) robot rest key points [m] (:func:`robot_rest_keypoints`).
+    """
+    kps = {k.name: (i, k) for i, k in enumerate(config.keypoints)}
+    num = den = 0.0
+    for name in config.scale_bones:
+        i, k = kps[name]
+        j, p = kps[k.parent]
+        hb = human_rest[JOINT_INDEX[k.human]] - human_rest[JOINT_INDEX[p.human]]
+        num += float(hb @ (robot_rest[i] - robot_rest[j]))
+        den += float(hb @ hb)
+    if not den > 0:
+        raise ValueError("fit_scale: the scale bones have zero length in the human rest pose")
+    return num / den
+
+
+def stance_mask(points: np.ndarray, fps: float, *, height: float, speed: float) -> np.ndarray:
+    """Contact frames of each point (T, F) bool: less than ``height`` [m] above its lowest position
+    and slower than ``speed`` [m/s] horizontally (as :func:`warploco.imitation.synthetic.foot_skate`).
+
+    Args:
+        points: (T, F, 3) world positions [m].
+    """
+    v = np.linalg.norm(np.gradient(points[..., :2], 1.0 / fps, axis=0), axis=-1)
+    return (points[..., 2] - points[..., 2].min(axis=0) < height) & (v < speed)
+
+
+def build_targets(
+    motion: HumanMotion, robot_rest: np.ndarray, scale: float, config: RetargetConfig = RetargetConfig()
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """IK targets of one clip (steps 1-2 of the module docstring).
+
+    Returns:
+        targets: (T, K, 3) key point targets [m], world.
+        weights: (T, K) IK weights.
+        root_quat: (T, 4) initial root orientation (w, x, y, z) from the human pelvis.
+    """
+    kps = config.keypoints
+    index = {k.name: i for i, k in enumerate(kps)}
+    n = motion.num_frames
+    jrot = motion.joint_rot
+    pelvis = motion.joint_pos[:, JOINT_INDEX["pelvis"]]
+    tgt = np.zeros((n, len(kps), 3))
+    for i, k in enumerate(kps):
+        if k.parent is None:
+            tgt[:, i] = pelvis[:1] + scale * (pelvis - pelvis[:1])  # the path scaled about its start
+            tgt[:, i, 2] = scale * pelvis[:, 2]
+            continue
+        p = index[k.parent]
+        if p >= i:
+            raise ValueError(f"key point {k.name!r}: parent {k.parent!r} must come earlier in the list")
+        bone_smpl = SMPL_TO_ROBOT.T @ (robot_rest[i] - robot_rest[p])  # robot rest bone, SMPL frame
+        tgt[:, i] = tgt[:, p] + rot.quat_rotate(jrot[:, JOINT_INDEX[k.frame]], bone_smpl)
+    weights = np.tile(np.array([k.weight for k in kps], dtype=np.float64), (n, 1))
+
+    # Contacts from the source's balls of the feet; ground the stance balls, lock them.
+    balls = [index[f"{s}_ball"] for s in ("left", "right")]
+    src = motion.joint_pos[:, [JOINT_INDEX[kps[b].human] for b in balls]]
+    stance = stance_mask(src, motion.fps, height=config.stance_height, speed=config.stance_speed)
+    ground = robot.FOOT_CAPSULE_RADIUS
+    bz = tgt[:, balls, 2]
+    tgt[..., 2] += ground - (np.median(bz[stance]) if stance.any() else bz.min())
+    # Lock each stance ball at its mean ground position: correction c_f = lock - raw target on the
+    # stance frames of foot f. The stance feet's mean correction (interpolated across flights,
+    # smoothed) moves the whole body, so a stance leg keeps the raw chain's geometry; each foot's
+    # remainder c_f - body is interpolated across its swings (from / to 0 at clip ends in swing) and
+    # moves its points (ankle, foot, ball).
+    corr = np.full((2, n, 3), np.nan)
+    for f in range(2):
+        for s0, s1 in _runs(stance[:, f]):
+            corr[f, s0:s1] = np.array([*tgt[s0:s1, balls[f], :2].mean(axis=0), ground]) - tgt[s0:s1, balls[f]]
+        weights[stance[:, f], balls[f]] *= config.stance_weight
+    if stance.any():
+        any_st = stance.any(axis=1)
+        body = np.zeros((n, 3))
+        body[any_st] = np.nanmean(corr[:, any_st], axis=0)
+        body = smooth(_interp_gaps(body, any_st), 2.0)
+        body[:, :2] *= config.body_follows_feet_xy
+        tgt += body[:, None]
+        for f, side in enumerate(("left", "right")):
+            if stance[:, f].any():  # fades to 0 toward clip ends that are not stance
+                known = stance[:, f].copy()
+                known[[0, -1]] = True
+                rel = _interp_gaps(np.nan_to_num(corr[f] - body), known)
+                tgt[:, [index[f"{side}_{x}"] for x in ("ankle", "foot", "ball")]] += rel[:, None]
+    root_quat = rot.quat_mul(jrot[:, JOINT_INDEX["pelvis"]], rot.matrix_to_quat(SMPL_TO_ROBOT.T))
+    return tgt, weights, rot.quat_continuous(root_quat)
+
+
+def _interp_gaps(x: np.ndarray, known: np.ndarray) -> np.ndarray:
+    """``x`` (T, D) with the rows outside ``known`` (T,) bool linearly interpolated (held at the ends)."""
+    t, k = np.arange(x.shape[0]), np.flatnonzero(known)
+    return np.stack([np.interp(t, k, x[k, a]) for a in range(x.shape[1])], axis=-1)
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """[start, end) of every run of True in a 1-D mask."""
+    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True))
+
+
+def smooth(x: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian smoothing along axis 0 (``sigma`` in frames), with odd reflection at the ends so that
+    linear trends are kept (the end values themselves are unchanged). Shape unchanged."""
+    r = int(math.ceil(3.0 * sigma))
+    n = x.shape[0]
+    if sigma <= 0 or n < 3:
+        return x.copy()
+    r = min(r, n - 1)
+    k = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2)
+    k /= k.sum()
+    pad = np.concatenate([2 * x[:1] - x[r:0:-1], x, 2 * x[-1:] - x[-2 : -r - 2 : -1]])
+    return sum(k[i] * pad[i : i + n] for i in range(2 * r + 1))
+
+
+# --------------------------------------------------------------------------------------------
+# Geometry: lowest point of the robot's geoms (ground penetration)
+
+
+class _Geoms:
+    """Robot collision geoms (from the compiled MJCF) for a vectorised lowest-point computation."""
+
+    def __init__(self, model):
+        import mujoco
+
+        m = robot.compile_model()
+        ids = [g for g in range(m.ngeom) if m.geom_type[g] != mujoco.mjtGeom.mjGEOM_PLANE]
+        names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, int(m.geom_bodyid[g])) for g in ids]
+        self.body = np.array([model.body_index(n) for n in names])
+        self.pos, self.quat = m.geom_pos[ids].copy(), m.geom_quat[ids].copy()
+        self.type, self.size = m.geom_type[ids].copy(), m.geom_size[ids].copy()
+        self.kinds = {
+            k: self.type == getattr(mujoco.mjtGeom, f"mjGEOM_{k}") for k in ("SPHERE", "CAPSULE", "CYLINDER", "BOX")
+        }
+        if sum(v.sum() for v in self.kinds.values()) != len(ids):
+            raise ValueError("lowest point: unsupported geom type in the robot model")
+
+    def lowest(self, xpos: np.ndarray, xquat: np.ndarray) -> np.ndarray:
+        """Lowest world z [m] over all geoms per frame. xpos (T, nbody, 3), xquat (T, nbody, 4) -> (T,)."""
+        bq = xquat[:, self.body]
+        cz = (xpos[:, self.body] + rot.quat_rotate(bq, self.pos))[..., 2]
+        rz = rot.quat_to_matrix(rot.quat_mul(bq, self.quat))[..., 2, :]  # world z of each local axis
+        s, kd = self.size, self.kinds
+        drop = np.where(kd["SPHERE"], s[:, 0], 0.0)
+        drop = drop + np.where(kd["CAPSULE"], s[:, 1] * np.abs(rz[..., 2]) + s[:, 0], 0.0)
+        cyl = s[:, 1] * np.abs(rz[..., 2]) + s[:, 0] * np.sqrt(np.maximum(0.0, 1.0 - rz[..., 2] ** 2))
+        drop = drop + np.where(kd["CYLINDER"], cyl, 0.0) + np.where(kd["BOX"], (np.abs(rz) * s).sum(-1), 0.0)
+        return (cz - drop).min(axis=1)
+
+
+# --------------------------------------------------------------------------------------------
+# Quality
+
+
+def clip_metrics(
+    q: np.ndarray,
+    points: np.ndarray,
+    targets: np.ndarray,
+    lowest: np.ndarray,
+    fps: float,
+    joint_range: np.ndarray,
+    point_names: Sequence[str],
+) -> dict[str, float]:
+    """Quality of one retargeted clip.
+
+    Args:
+        q: (T, 19) joint angles [rad]; points/targets (T, K, 3) key points and their targets [m];
+        lowest: (T,) lowest geom point [m]; joint_range (19, 2) [rad]; point_names (K,).
+
+    Returns: ``kp_err_mean``/``kp_err_max`` [m], ``limit_violations`` (count of (frame, joint)
+    entries outside the range), ``limit_violation_max`` [rad], ``foot_skate`` [m/s] (foot sites and
+    balls, :func:`~warploco.imitation.synthetic.foot_skate`), ``penetration`` [m] (deepest point below z = 0).
+    """
+    from warploco.imitation.synthetic import foot_skate
+
+    err = np.linalg.norm(points - targets, axis=-1)
+    over = np.maximum(q - joint_range[:, 1], 0.0) + np.maximum(joint_range[:, 0] - q, 0.0)
+    feet = [list(point_names).index(n) for n in FOOT_SITES_AND_BALLS]
+    return {
+        "kp_err_mean": float(err.mean()),
+        "kp_err_max": float(err.max()),
+        "limit_violations": int((over > 0).sum()),
+        "limit_violation_max": float(over.max()),
+        "foot_skate": foot_skate(points[:, feet], fps),
+        "penetration": float(max(0.0, -lowest.min())),
+    }
+
+
+_COLUMNS = (
+    ("clip", "name", "{}"),
+    ("frames", "frames", "{:d}"),
+    ("scale", "scale", "{:.3f}"),
+    ("kp err mean [m]", "kp_err_mean", "{:.4f}"),
+    ("kp err max [m]", "kp_err_max", "{:.4f}"),
+    ("limit viol [n]", "limit_violations", "{:d}"),
+    ("limit max [rad]", "limit_violation_max", "{:.1e}"),
+    ("skate [m/s]", "foot_skate", "{:.4f}"),
+    ("src skate [m/s]", "source_foot_skate", "{:.4f}"),
+    ("penetr. [m]", "penetration", "{:.4f}"),
+)
+
+
+def format_table(report: dict) -> str:
+    """The per-clip quality table (plus skipped clips and throughput) as text."""
+    rows = [[c[0] for c in _COLUMNS]]
+    for clip in report.get("clips", []):
+        rows.append([fmt.format(clip[key]) for _, key, fmt in _COLUMNS])
+    if "summary" in report and report["clips"]:
+        s = report["summary"]
+        rows.append(["ALL", f"{s['frames']:d}", "", f"{s['kp_err_mean']:.4f}", f"{s['kp_err_max']:.4f}"])
+        rows[-1] += [f"{s['limit_violations']:d}", f"{s['limit_violation_max']:.1e}", f"{s['foot_skate']:.4f}"]
+        rows[-1] += [f"{s['source_foot_skate']:.4f}", f"{s['penetration']:.4f}"]
+    widths = [max(len(r[i]) for r in rows) for i in range(len(_COLUMNS))]
+    lines = [
+        "  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths, strict=True))) for r in rows
+    ]
+    lines.insert(1, "-" * len(lines[0]))
+    for sk in report.get("skipped", []):
+        lines.append(f"skipped {sk['source']}: {sk['error']}")
+    t = report.get("timing")
+    if t:
+        lines.append(
+            f"{t['frames']} frames on {report.get('device')}: {t['frames_per_s']:.0f} frames/s "
+            f"(IK {t['ik_s']:.2f} s, total {t['total_s']:.2f} s, compile excluded)"
+        )
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------------------------
+# Batch driver
+
+
+@dataclass
+class _Clip:
+    motion: HumanMotion
+    scale: float
+    targets: np.ndarray
+    weights: np.ndarray
+    root_quat0: np.ndarray
+
+
+def _prepare(motion: HumanMotion, skeleton: Skeleton, robot_rest: np.ndarray, config: RetargetConfig) -> _Clip:
+    if motion.num_frames < 2:
+        raise ValueError(f"{motion.source}: clip has {motion.num_frames} frame(s); expected at least 2")
+    for key in ("joint_pos", "joint_rot"):
+        if not np.all(np.isfinite(getattr(motion, key))):
+            raise ValueError(f"{motion.source}: field '{key}': contains NaN or Inf")
+    scale = fit_scale(rest_pose_positions(skeleton), robot_rest, config)
+    tgt, w, rq = build_targets(motion, robot_rest, scale, config)
+    return _Clip(motion, scale, tgt, w, rq)
+
+
+def _solve(ik, arrays: dict, init: tuple, qref: np.ndarray, reg: np.ndarray, iterations: int):
+    import warp as wp
+
+    dev = ik.model.device
+    ik.cand.root_pos.assign(wp.array(init[0].astype(np.float32), dtype=wp.vec3, device=dev))
+    ik.cand.root_quat.assign(wp.array(init[1].astype(np.float32), dtype=wp.quat, device=dev))
+    ik.cand.joint_q.assign(wp.array(init[2].astype(np.float32), device=dev))
+    cur = ik.solve(
+        arrays["targets"], arrays["weights"], wp.array(qref.astype(np.float32), device=dev),
+        wp.array(reg.astype(np.float32), device=dev), iterations=iterations,
+    )  # fmt: skip
+    return (
+        cur.root_pos.numpy().astype(np.float64),
+        rot.quat_normalize(cur.root_quat.numpy()),
+        cur.joint_q.numpy().astype(np.float64),
+    )
+
+
+def _retarget_batch(clips: list[_Clip], model, geoms: _Geoms, config: RetargetConfig) -> tuple[list, float]:
+    """IK + post-processing of clips solved together. Returns per-clip (root_pos, root_quat, q,
+    metrics) and the IK wall time [s]."""
+    import warp as wp
+
+    from warploco.kernels import fk
+
+    lengths = [c.motion.num_frames for c in clips]
+    sl = [slice(a, a + n) for a, n in zip(np.cumsum([0, *lengths[:-1]]), lengths, strict=True)]
+    n = sum(lengths)
+    tgt = np.concatenate([c.targets for c in clips])
+    wgt = np.concatenate([c.weights for c in clips])
+    rq0 = np.concatenate([c.root_quat0 for c in clips])
+    dev = model.device
+    arrays = {
+        "targets": wp.array(tgt.astype(np.float32), dtype=wp.vec3, device=dev),
+        "weights": wp.array(wgt.astype(np.float32), device=dev),
+    }
+    qdef = np.tile(robot.H1.default_joint_pos, (n, 1))
+    lo, hi = model.joint_range[:, 0], model.joint_range[:, 1]
+    t0 = time.perf_counter()
+    ik = fk.PointIK(model, n)
+    rp, rq, q = _solve(
+        ik, arrays, (tgt[:, 0], rq0, qdef), qdef, np.full(model.njoint, config.reg_default), config.iterations
+    )
+    for s in sl:  # temporal smoothing, then a second pass warm-started from (and pulled toward) it
+        rp[s] = smooth(rp[s], config.smooth_sigma)
+        rq[s] = rot.quat_normalize(smooth(rot.quat_continuous(rq[s]), config.smooth_sigma))
+        q[s] = np.clip(smooth(q[s], config.smooth_sigma), lo, hi)
+    rp, rq, q = _solve(ik, arrays, (rp, rq, q), q, np.full(model.njoint, config.reg_smooth), config.refine_iterations)
+    ik_s = time.perf_counter() - t0
+    q = np.clip(q, lo, hi)  # float32 -> float64 rounding may sit 1e-8 outside a limit
+    xpos, xquat, points = fk.fk_numpy(model, np.concatenate([rp, rq, q], axis=1))
+    low = geoms.lowest(xpos, xquat)
+    out = []
+    for c, s in zip(clips, sl, strict=True):
+        lift = np.maximum(-low[s], 0.0)  # lift frames whose lowest point is below the floor
+        lift = np.maximum(lift, smooth(lift, 2.0 * max(config.smooth_sigma, 1.0)))
+        root_pos = rp[s].copy()
+        root_pos[:, 2] += lift
+        pts = points[s] + np.array([0.0, 0.0, 1.0]) * lift[:, None, None]
+        m = clip_metrics(q[s], pts, c.targets, low[s] + lift, c.motion.fps, model.joint_range, model.point_names)
+        if not np.all(np.isfinite(pts)):
+            m = None
+        out.append((root_pos, rq[s], q[s], m))
+    return out, ik_s
+
+
+def retarget_motions(
+    motions: Sequence[HumanMotion],
+    *,
+    skeletons: Sequence[Skeleton] | None = None,
+    config: RetargetConfig = RetargetConfig(),
+    device: str | None = None,
+    strict: bool = False,
+    skipped: Sequence[tuple[str, str]] = (),
+) -> RetargetResult:
+    """Retarget human motions to the H1 (all frames batched). A clip that fails is skipped and
+    reported in ``report["skipped"]`` (raised instead if ``strict``).
+
+    Args:
+        motions: clips at one common frame rate (e.g. 50 Hz from :func:`warploco.imitation.amass.load_clip`).
+        skeletons: the rest skeleton of each clip (default: the neutral SMPL skeleton).
+        device: Warp device (``cpu``, ``cuda:0``; default CUDA when present).
+        skipped: (source, error) pairs of clips already dropped upstream (loading), for the report.
+
+    Returns: the library (None if no clip survived) and the report dict (also ``format_table``).
+    """
+    from tqdm import tqdm
+
+    from warploco.imitation.synthetic import source_foot_skate
+    from warploco.kernels import fk
+    from warploco.warp_setup import resolve_device
+
+    device = resolve_device(None if device is None else str(device))
+    if not motions:
+        raise ValueError("retarget_motions: no clips to retarget")
+    fps = {m.fps for m in motions}
+    if len(fps) != 1:
+        raise ValueError(f"retarget_motions: clips must share one frame rate, got {sorted(fps)}")
+    skeletons = list(skeletons) if skeletons is not None else [Skeleton.neutral()] * len(motions)
+    model = ik_model(config, device)
+    robot_rest = robot_rest_keypoints(model)
+    geoms = _Geoms(model)
+    _warm_up(model)
+    report = {"device": device, "skipped": [{"source": s, "error": e} for s, e in skipped], "clips": []}
+    t_start = time.perf_counter()
+    prepared = []
+    for motion, skel in zip(motions, skeletons, strict=True):
+        try:
+            prepared.append(_prepare(motion, skel, robot_rest, config))
+        except Exception as exc:
+            if strict:
+                raise
+            log.warning("skipping %s: %s", motion.source, exc)
+            report["skipped"].append({"source": motion.source, "error": str(exc)})
+    results, ik_s = [], 0.0
+    batches = _batches(prepared, config.max_batch_frames)
+    for batch in tqdm(batches, desc="retarget", unit="batch", disable=len(batches) < 2):
+        out, dt = _retarget_batch(batch, model, geoms, config)
+        ik_s += dt
+        results += list(zip(batch, out, strict=True))
+    kept = []
+    for clip, (rp, rq, q, m) in results:
+        if m is None:
+            msg = f"{clip.motion.source}: IK produced non-finite values"
+            if strict:
+                raise RuntimeError(msg)
+            report["skipped"].append({"source": clip.motion.source, "error": msg})
+            continue
+        info = {"name": clip.motion.name, "source": clip.motion.source, "frames": clip.motion.num_frames}
+        m = {**info, "scale": clip.scale, **m, "source_foot_skate": source_foot_skate(clip.motion)}
+        report["clips"].append(m)
+        kept.append((clip, rp, rq, q))
+    library = None
+    if kept:
+        keys = ("kp_err_mean", "kp_err_max", "limit_violations", "limit_violation_max", "foot_skate")
+        keys += ("source_foot_skate", "penetration", "scale")
+        library = MotionLibrary.from_trajectories(
+            fps=fps.pop(),
+            clip_names=[c.motion.name for c, *_ in kept],
+            clip_sources=[c.motion.source for c, *_ in kept],
+            clip_length=[c.motion.num_frames for c, *_ in kept],
+            q=np.concatenate([k[3] for k in kept]),
+            root_pos=np.concatenate([k[1] for k in kept]),
+            root_quat=np.concatenate([k[2] for k in kept]),
+            metrics={k: np.array([c[k] for c in report["clips"]], dtype=np.float64) for k in keys},
+            fk_model=fk.fk_model(device=device),
+        )
+        report["summary"] = _summary(report["clips"])
+    total = time.perf_counter() - t_start
+    frames = sum(c["frames"] for c in report["clips"])
+    report["timing"] = {"frames": frames, "ik_s": ik_s, "total_s": total, "frames_per_s": frames / max(total, 1e-9)}
+    return RetargetResult(library=library, report=report)
+
+
+def _summary(clips: list[dict]) -> dict:
+    w = np.array([c["frames"] for c in clips], dtype=np.float64)
+    avg = lambda k: float(np.average([c[k] for c in clips], weights=w))  # noqa: E731
+    return {
+        "clips": len(clips),
+        "frames": int(w.sum()),
+        "kp_err_mean": avg("kp_err_mean"),
+        "kp_err_max": max(c["kp_err_max"] for c in clips),
+        "limit_violations": sum(c["limit_violations"] for c in clips),
+        "limit_violation_max": max(c["limit_violation_max"] for c in clips),
+        "foot_skate": avg("foot_skate"),
+        "source_foot_skate": avg("source_foot_skate"),
+        "penetration": max(c["penetration"] for c in clips),
+    }
+
+
+def _batches(clips: list[_Clip], max_frames: int) -> list[list[_Clip]]:
+    out, cur, count = [], [], 0
+    for c in clips:
+        if cur and count + c.motion.num_frames > max_frames:
+            out.append(cur)
+            cur, count = [], 0
+        cur.append(c)
+        count += c.motion.num_frames
+    return out + ([cur] if cur else [])
+
+
+def _warm_up(model) -> None:
+    """Compile (or load from the cache) the FK and IK kernels outside the timed section."""
+    import warp as wp
+
+    from warploco.kernels import fk
+
+    ik = fk.PointIK(model, 1)
+    z = wp.zeros((1, model.npoint), dtype=wp.vec3, device=model.device)
+    w = wp.zeros((1, model.npoint), dtype=wp.float32, device=model.device)
+    ik.solve(z, w, wp.zeros((1, model.njoint), dtype=wp.float32, device=model.device),
+             wp.ones(model.njoint, dtype=wp.float32, device=model.device), iterations=1)  # fmt: skip
+
+
+def retarget_files(
+    paths: Sequence[str | Path],
+    *,
+    amass_root: str | Path | None = None,
+    config: RetargetConfig = RetargetConfig(),
+    device: str | None = None,
+    strict: bool = False,
+    body_model: str | Path | None = None,
+    fps: float = 50.0,
+) -> RetargetResult:
+    """Load AMASS clips (resampled to ``fps``), compute their joint trajectories, retarget them.
+
+    Args:
+        paths: clip files (e.g. from :func:`warploco.imitation.amass.select_clips`).
+        amass_root: root folder (names the clips).
+        body_model: SMPL-H / SMPL-X body-model ``.npz``: each clip's exact skeleton for its betas
+            (default: the neutral skeleton). The scale is then fitted per clip.
+
+    Raises:
+        ValueError: empty ``paths``, an unusable body model, or no clip could be loaded.
+    """
+    from tqdm import tqdm
+
+    from warploco.imitation import amass, smpl
+
+    if not paths:
+        raise ValueError("retarget_files: empty clip list")
+    if body_model is not None:
+        smpl.Skeleton.from_body_model(body_model)  # fail early (and once) on a bad file
+    motions, skeletons, skipped = [], [], []
+    for p in tqdm(paths, desc="load clips", unit="clip"):
+        try:
+            clip = amass.load_clip(p, fps=fps, root=amass_root)
+            skel = smpl.Skeleton.from_body_model(body_model, clip.betas) if body_model else smpl.Skeleton.neutral()
+            motions.append(smpl.motion_from_clip(clip, skel))
+            skeletons.append(skel)
+        except Exception as exc:
+            if strict:
+                raise
+            log.warning("skipping %s", exc)
+            skipped.append((str(p), str(exc)))
+    if not motions:
+        raise ValueError(f"retarget_files: none of the {len(paths)} clips could be loaded: {skipped[0][1]}")
+    return retarget_motions(motions, skeletons=skeletons, config=config, device=device, strict=strict, skipped=skipped)
