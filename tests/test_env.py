@@ -108,7 +108,9 @@ def test_seeded_runs_are_bitwise_repeatable_and_graph_equals_eager():
         np.testing.assert_array_equal(runs[0][key], runs[1][key], err_msg=f"graph rerun differs: {key}")
         np.testing.assert_array_equal(runs[0][key], runs[2][key], err_msg=f"graph vs eager differs: {key}")
     other = H1GoalEnv(EnvCfg(seed=8), num_envs=8, device="cpu")
-    assert not np.array_equal(other.data.qpos.numpy(), H1GoalEnv(EnvCfg(seed=7), num_envs=8, device="cpu").data.qpos.numpy())
+    assert not np.array_equal(
+        other.data.qpos.numpy(), H1GoalEnv(EnvCfg(seed=7), num_envs=8, device="cpu").data.qpos.numpy()
+    )
 
 
 def test_buffers_are_never_rebound(env):
@@ -160,3 +162,44 @@ def test_action_on_the_wrong_device_is_rejected(env):
 def test_warp_arrays_on_the_env_device(env):
     assert env.data.qpos.device == wp.get_device("cpu")
     assert env.obs["policy"].device == torch.device("cpu")
+
+
+def _small_library():
+    from warploco.imitation.motion_lib import MotionLibrary
+    from warploco.robot import H1, standing_height
+
+    t = np.arange(60) / 50.0
+    q = np.tile(H1.default_joint_pos, (60, 1))
+    q[:, 12] += 0.5 * t  # left shoulder pitch rises (monotone: identifies the frame)
+    root_pos = np.stack([0.3 * t, 0.0 * t, np.full_like(t, standing_height())], axis=1)
+    yaw = 0.5 * t
+    root_quat = np.stack([np.cos(yaw / 2), 0 * t, 0 * t, np.sin(yaw / 2)], axis=1)
+    return MotionLibrary.from_trajectories(
+        fps=50.0, clip_names=["probe"], clip_sources=["test"], clip_length=[60], q=q, root_pos=root_pos,
+        root_quat=root_quat,
+    )  # fmt: skip
+
+
+def test_reference_state_init_and_prior_use_the_motion_library():
+    lib = _small_library()
+    cfg = EnvCfg(seed=4)
+    cfg.resets.reference_prob = 1.0
+    cfg.resets.random_yaw = False
+    e = H1GoalEnv(cfg, num_envs=8, device="cpu", motion_lib=lib)
+    qpos = e.qpos.numpy()
+    ref_qpos, _ = lib.qpos_qvel(np.arange(lib.num_frames))
+    # every env starts on a library frame: joints equal, root z kept, root xy moved to the origin
+    d = np.abs(qpos[:, None, 7:] - ref_qpos[None, :, 7:].astype(np.float32)).max(axis=2)
+    frame = d.argmin(axis=1)
+    assert (d.min(axis=1) < 1e-6).all()
+    np.testing.assert_allclose(qpos[:, 2], ref_qpos[frame, 2], atol=1e-6)
+    np.testing.assert_allclose(qpos[:, :2], 0.0, atol=1e-6)
+    np.testing.assert_allclose(qpos[:, 3:7], ref_qpos[frame, 3:7], atol=1e-6)
+    # hand goals come from the library's hand positions
+    hands = e.command.numpy()[:, 3:9].reshape(-1, 2, 3)
+    lib_hands = lib.hand_targets().astype(np.float32)
+    assert all(np.abs(lib_hands - h).max(axis=(1, 2)).min() < 1e-6 for h in hands)
+    # a state on a library frame has prior phi = 1 (the prior library holds the same frames)
+    e.step(torch.zeros(8, 19))
+    assert e.prior_library.shape[0] == lib.num_frames
+    assert (e.prior_phi.numpy() <= 1.0).all() and (e.prior_phi.numpy() > 0.0).all()

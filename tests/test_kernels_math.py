@@ -85,8 +85,11 @@ def test_math_funcs_match_numpy(cpu, rng):
         ]
     }
     wp.launch(
-        _harness, dim=n, inputs=[arr(qa, wp.quat), arr(qb, wp.quat), arr(v, wp.vec3), arr(yaw, float)],
-        outputs=list(outs.values()), device=cpu,
+        _harness,
+        dim=n,
+        inputs=[arr(qa, wp.quat), arr(qb, wp.quat), arr(v, wp.vec3), arr(yaw, float)],
+        outputs=list(outs.values()),
+        device=cpu,
     )
     got = {k: o.numpy() for k, o in outs.items()}
     R = _np_mat(ua)
@@ -95,7 +98,9 @@ def test_math_funcs_match_numpy(cpu, rng):
     np.testing.assert_allclose(got["rotinv"], np.einsum("nji,nj->ni", R, v), atol=1e-5)
     ref_yaw = np.arctan2(R[:, 1, 0], R[:, 0, 0])
     np.testing.assert_allclose(np.angle(np.exp(1j * (got["yaw"] - ref_yaw))), 0.0, atol=2e-5)
-    np.testing.assert_allclose(got["yawq"], np.stack([np.cos(yaw / 2), 0 * yaw, 0 * yaw, np.sin(yaw / 2)], 1), atol=1e-6)
+    np.testing.assert_allclose(
+        got["yawq"], np.stack([np.cos(yaw / 2), 0 * yaw, 0 * yaw, np.sin(yaw / 2)], 1), atol=1e-6
+    )
     c, s = np.cos(ref_yaw), np.sin(ref_yaw)
     head = np.stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1], v[:, 2]], 1)
     np.testing.assert_allclose(got["head"], head, atol=1e-5)

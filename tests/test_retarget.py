@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 
 from warploco import robot
-from warploco.imitation import amass, retarget, smpl, synthetic
+from warploco.imitation import amass, quality, retarget, smpl, synthetic
 from warploco.imitation import rotations as rot
+from warploco.kernels import fk
 
 
 def _standing_t_pose(n=6, yaw=0.7, fps=50.0):
@@ -38,17 +39,34 @@ def test_scale_is_the_leg_length_ratio(model):
 
 def test_rest_pose_targets_are_the_robot_t_pose(cpu, model):
     """A human in the SMPL rest pose gives targets that are the H1's T-pose key points (re-posed
-    rigidly), and the IK puts the H1 in that T-pose."""
+    rigidly), and the IK puts the H1 in that T-pose. The scaled human targets are the human's own
+    rest joints, scaled about the pelvis, shifted by the same grounding as the targets."""
     motion, yaw = _standing_t_pose()
     rest = retarget.robot_rest_keypoints(model)
-    s = retarget.fit_scale(smpl.rest_pose_positions(smpl.Skeleton.neutral()), rest)
-    targets, _, root_quat = retarget.build_targets(motion, rest, s)
+    human_rest = smpl.rest_pose_positions(smpl.Skeleton.neutral())
+    s = retarget.fit_scale(human_rest, rest)
+    t = retarget.build_targets(motion, rest, s)
     rz = rot.axis_angle_to_quat(np.array([0.0, 0.0, yaw]))
-    rel = targets - targets[:, :1]
+    rel = t.pos - t.pos[:, :1]
     np.testing.assert_allclose(rel, np.broadcast_to(rot.quat_rotate(rz, rest), rel.shape), atol=1e-9)
-    np.testing.assert_allclose(np.abs(rot.quat_mul(rot.quat_conj(rz), root_quat[0]))[0], 1.0, atol=1e-9)
+    np.testing.assert_allclose(np.abs(rot.quat_mul(rot.quat_conj(rz), t.root_quat[0]))[0], 1.0, atol=1e-9)
     balls = [model.point_names.index(n) for n in ("left_ball", "right_ball")]
-    np.testing.assert_allclose(targets[:, balls, 2], robot.FOOT_CAPSULE_RADIUS, atol=1e-9)
+    np.testing.assert_allclose(t.pos[:, balls, 2], robot.FOOT_CAPSULE_RADIUS, atol=1e-9)
+    assert t.stance.shape == (motion.num_frames, 2) and t.stance.all()  # standing still: both feet in stance
+
+    names = model.point_names
+    with_human = [i for i, k in enumerate(retarget.H1_KEYPOINTS) if k.human is not None]
+    without = sorted(set(range(len(names))) - set(with_human))
+    assert [names[i] for i in without] == ["left_foot", "right_foot"]  # the foot sites have no SMPL joint
+    assert np.isnan(t.human_pos[:, without]).all() and np.isfinite(t.human_pos[:, with_human]).all()
+    np.testing.assert_allclose(t.human_pos[:, 0], t.pos[:, 0], atol=1e-9)  # same pelvis path, same grounding
+    j = [smpl.JOINT_INDEX[retarget.H1_KEYPOINTS[i].human] for i in with_human]
+    want = rot.quat_rotate(rz, s * (human_rest[j] - human_rest[smpl.JOINT_INDEX["pelvis"]]))
+    np.testing.assert_allclose(t.human_pos[:, with_human] - t.human_pos[:, :1], np.broadcast_to(want, (6, *want.shape)),
+                               atol=1e-9)  # fmt: skip
+    # The bodies differ: the H1's hips are 17 cm below its pelvis origin, the scaled human's 9 cm.
+    hip = names.index("left_hip")
+    assert 0.07 < t.human_pos[0, hip, 2] - t.pos[0, hip, 2] < 0.09
 
     res = retarget.retarget_motions([motion], device=cpu)
     lib = res.library
@@ -56,8 +74,12 @@ def test_rest_pose_targets_are_the_robot_t_pose(cpu, model):
     for name, val in retarget.T_POSE.items():
         t_pose[robot.JOINT_NAMES.index(name)] = val
     np.testing.assert_allclose(lib.q, np.broadcast_to(t_pose, lib.q.shape), atol=0.05)
-    assert res.report["clips"][0]["kp_err_max"] < 5e-3
-    assert res.report["clips"][0]["penetration"] < 1e-3
+    clip = res.report["clips"][0]
+    assert clip["kp_err_max"] < 5e-3
+    assert clip["penetration"] < 1e-3
+    assert clip["foot_skate"] < 1e-3 and clip["source_foot_skate"] == 0.0
+    # Measured against the scaled human, the error is the difference in build (module docstring of quality).
+    assert 0.05 < clip["kp_err_human_mean"] < clip["kp_err_human_max"] < 0.2
 
 
 def test_smooth_keeps_linear_trends_and_damps_noise(rng):
@@ -81,9 +103,10 @@ def test_stance_balls_locked_on_the_ground(synthetic_set, model):
     root, paths = synthetic_set
     motion = smpl.motion_from_clip(amass.load_clip(root / "Synthetic" / "walk_1p0_poses.npz", root=root))
     rest = retarget.robot_rest_keypoints(model)
-    targets, weights, _ = retarget.build_targets(motion, rest, 1.03)
+    t = retarget.build_targets(motion, rest, 1.03)
+    targets, weights, stance = t.pos, t.weight, t.stance
     src = motion.joint_pos[:, [smpl.JOINT_INDEX["left_foot"], smpl.JOINT_INDEX["right_foot"]]]
-    stance = retarget.stance_mask(src, motion.fps, height=0.03, speed=0.2)
+    np.testing.assert_array_equal(stance, quality.stance_mask(src, motion.fps, height=0.03, speed=0.2))
     runs = 0
     for f, side in enumerate(("left", "right")):
         b = model.point_names.index(f"{side}_ball")
@@ -95,12 +118,13 @@ def test_stance_balls_locked_on_the_ground(synthetic_set, model):
     assert runs >= 6  # a 6 s walk has several steps per foot
 
 
-def test_retarget_synthetic_set_meets_acceptance(synthetic_set, cpu):
+def test_retarget_synthetic_set_meets_acceptance(synthetic_set, cpu, model):
     """Issue 4 acceptance on the synthetic set: mean key-point error <= 5 cm, 0 joint-limit violations,
-    foot skate <= 3 cm/s on stance frames (source skate beside it), penetration <= 1 cm."""
+    foot skate <= 3 cm/s on the source's stance frames (source skate beside it), penetration <= 1 cm.
+    The error to the scaled human joints (not the IK's targets) is printed beside the primary one."""
     root, paths = synthetic_set
     res = retarget.retarget_files(paths, amass_root=root, device=cpu)
-    print("\n" + retarget.format_table(res.report))
+    print("\n" + quality.format_table(res.report))
     assert not res.report["skipped"]
     clips = res.report["clips"]
     assert len(clips) == len(paths) == res.library.num_clips
@@ -111,11 +135,28 @@ def test_retarget_synthetic_set_meets_acceptance(synthetic_set, cpu):
         assert c["kp_err_mean"] <= 0.05, c["name"]
         assert c["foot_skate"] <= 0.03, c["name"]
         assert c["penetration"] <= 0.01, c["name"]
+    for c in clips:
+        assert c["kp_err_mean"] < c["kp_err_human_mean"] < 0.15, c["name"]
     lib = res.library
     lo, hi = robot.H1.joint_array("range").T
     assert np.all(lib.q >= lo) and np.all(lib.q <= hi)
-    np.testing.assert_allclose(lib.metrics["foot_skate"], [c["foot_skate"] for c in clips])
+    for key in ("foot_skate", "source_foot_skate", "kp_err_human_mean", "kp_err_human_max"):
+        np.testing.assert_allclose(lib.metrics[key], [c[key] for c in clips])
     assert lib.fps == 50.0 and lib.num_frames == sum(c["frames"] for c in clips)
+
+    # The reported skate is the robot's foot speed on contact frames taken from the *source* (its stance,
+    # the targets' heights): recompute it for a walk from the library (robot FK) and build_targets.
+    i = [c["name"] for c in clips].index("Synthetic/walk_1p4_poses")
+    motion = smpl.motion_from_clip(amass.load_clip(root / "Synthetic" / "walk_1p4_poses.npz", root=root))
+    t = retarget.build_targets(motion, retarget.robot_rest_keypoints(model), clips[i]["scale"])
+    f = lib.clip_slice(i)
+    pts = fk.fk_numpy(model, np.concatenate([lib.root_pos[f], lib.root_quat[f], lib.q[f]], axis=1))[2]
+    feet = [model.point_names.index(n) for n in ("left_foot", "left_ball", "right_foot", "right_ball")]
+    contact = quality.foot_contacts(np.repeat(t.stance, 2, axis=1), t.pos[:, feet])
+    skate = quality.foot_skate(pts[:, feet], lib.fps, contact)
+    assert skate == pytest.approx(clips[i]["foot_skate"], rel=1e-3, abs=1e-5)
+    assert contact[:, [1, 3]].sum() == t.stance.sum()  # the balls count on every source stance frame
+    assert 0.7 * t.stance.sum() < contact[:, [0, 2]].sum() < t.stance.sum()  # the sites not in heel rise
 
 
 def test_a_bad_clip_is_skipped_unless_strict(cpu):

@@ -12,9 +12,10 @@ import pytest
 from warploco.imitation import rotations as rot
 from warploco.imitation import synthetic
 from warploco.imitation.amass import load_clip
+from warploco.imitation.quality import source_foot_skate
 from warploco.imitation.smpl import JOINT_INDEX as J
 from warploco.imitation.smpl import motion_from_clip
-from warploco.imitation.synthetic import CLIP_SPECS, foot_skate, generate_clips, source_foot_skate
+from warploco.imitation.synthetic import CLIP_SPECS, generate_clips
 
 log = logging.getLogger(__name__)
 SPECS = {s.name: s for s in CLIP_SPECS}
@@ -161,21 +162,6 @@ def test_reach_clips_reach_forward_side_and_up(motions, hand):
     other = "right" if hand == "left" else "left"
     d_other = m.joint_pos[:, J[f"{other}_wrist"]] - m.joint_pos[:, J[f"{other}_shoulder"]]
     assert d_other[:, 2].max() < -0.4  # the other arm hangs
-
-
-def test_foot_skate_metric_stance_criterion():
-    t = np.arange(101) / 50.0
-    planted = np.zeros((101, 1, 3))
-    assert foot_skate(planted, 50.0) == 0.0
-    sliding = np.stack([0.02 * t, np.zeros_like(t), np.full_like(t, 0.005)], -1)[:, None]
-    assert foot_skate(sliding, 50.0) == pytest.approx(0.02)
-    lifted = sliding.copy()
-    lifted[50:, 0, 2] = 0.2  # above the height threshold for half the clip: those frames do not count
-    fast = np.stack([3.0 * t, np.zeros_like(t), np.zeros_like(t)], -1)[:, None]  # swinging, not stance
-    both = np.concatenate([lifted, fast], axis=1)
-    assert foot_skate(both, 50.0) == pytest.approx(0.02)
-    with pytest.raises(ValueError):
-        foot_skate(np.zeros((1, 2, 3)), 50.0)
 
 
 def test_write_clip_is_atomic(tmp_path, monkeypatch):

@@ -100,7 +100,7 @@ def retarget(
     """
     import json
 
-    from warploco.imitation import amass
+    from warploco.imitation import amass, quality
     from warploco.imitation import retarget as _retarget
     from warploco.robot import write_text_atomic
 
@@ -116,7 +116,7 @@ def retarget(
     except (ValueError, RuntimeError) as exc:  # bad inputs (ClipError, BodyModelError are ValueErrors)
         log.error("%s", exc)
         sys.exit(1)
-    print(_retarget.format_table(result.report))
+    print(quality.format_table(result.report))
     if result.library is None:
         log.error("no clip could be retargeted; nothing written")
         sys.exit(1)
@@ -127,8 +127,32 @@ def retarget(
              out.with_suffix(".report.json"))  # fmt: skip
 
 
+def bench(
+    device: str | None = None,
+    num_envs: list[int] | None = None,
+    reps: int = 20,
+    blocks: int = 5,
+    out: Path | None = None,
+) -> None:
+    """Throughput of the full env step versus raw mujoco_warp.step on the same worlds (table + JSON).
+
+    Args:
+        device: `cpu`, `cuda:0`, ... (default: CUDA when present, else CPU).
+        num_envs: Sizes to measure (default: 4096 8192 16384 on a GPU, 16 64 256 on the CPU).
+        reps: Policy steps per timed block.
+        blocks: Alternating env/raw blocks; the median block counts.
+        out: JSON file for the full results.
+    """
+    from warploco.envs import bench as _bench
+    from warploco.warp_setup import resolve_device
+
+    device = resolve_device(device)
+    sizes = num_envs or ([4096, 8192, 16384] if device.startswith("cuda") else [16, 64, 256])
+    _bench.run(sizes, device, out, reps=reps, blocks=blocks)
+
+
 def _commands() -> dict:
-    return {"assets": assets, "demo": demo, "synth": synth, "retarget": retarget}
+    return {"assets": assets, "synth": synth, "retarget": retarget, "bench": bench, "demo": demo}
 
 
 def main(argv: Annotated[list[str] | None, tyro.conf.Suppress] = None) -> None:

@@ -23,7 +23,7 @@ log = logging.getLogger(__name__)
 def run(*, device: str | None, out: Path, num_envs: int = 16, steps: int = 100, seed: int = 0) -> dict:
     """Run the demo; returns the summary that is also written to ``out/summary.json``."""
     from warploco import assets
-    from warploco.imitation import amass, retarget, synthetic
+    from warploco.imitation import amass, quality, retarget, synthetic
     from warploco.robot import write_text_atomic
     from warploco.warp_setup import resolve_device
 
@@ -53,8 +53,10 @@ def run(*, device: str | None, out: Path, num_envs: int = 16, steps: int = 100, 
     lib_path = out / "motion_lib.npz"
     result.library.save(lib_path)
     write_text_atomic(lib_path.with_suffix(".report.json"), json.dumps(result.report, indent=2) + "\n")
-    print(retarget.format_table(result.report))
-    log.info("[3/4] motion library %s: %d clips, %d frames", lib_path, result.library.num_clips, result.library.num_frames)
+    print(quality.format_table(result.report))
+    log.info(
+        "[3/4] motion library %s: %d clips, %d frames", lib_path, result.library.num_clips, result.library.num_frames
+    )
     summary["retarget"] = result.report.get("summary", {})
 
     summary["rollout"] = _rollout(result.library, device=device, num_envs=num_envs, steps=steps, seed=seed)

@@ -345,7 +345,9 @@ def _leg(side: str) -> tuple[Body, ...]:
             parent="pelvis",
             pos=(0.0, s * 0.0875, -0.1742),
             inertial=Inertial(
-                pos=(-0.04923, s * 0.0001, 0.0072), quat=iq["hip_yaw"], mass=2.244,
+                pos=(-0.04923, s * 0.0001, 0.0072),
+                quat=iq["hip_yaw"],
+                mass=2.244,
                 diaginertia=(0.00304494, 0.00296885, 0.00189201),
             ),
             joint=Joint(name=n + "hip_yaw", axis=(0, 0, 1), range=(-0.43, 0.43), torque_limit=200.0, **_HIP),
@@ -359,13 +361,13 @@ def _leg(side: str) -> tuple[Body, ...]:
             parent=n + "hip_yaw_link",
             pos=(0.039468, 0.0, 0.0),
             inertial=Inertial(
-                pos=(-0.0058, s * -0.00319, -9e-05), quat=iq["hip_roll"], mass=2.232,
+                pos=(-0.0058, s * -0.00319, -9e-05),
+                quat=iq["hip_roll"],
+                mass=2.232,
                 diaginertia=(0.00243264, 0.00225325, 0.00205492),
             ),
             joint=Joint(name=n + "hip_roll", axis=(1, 0, 0), range=(-0.43, 0.43), torque_limit=200.0, **_HIP),
-            geoms=(
-                Geom(type=GeomType.CYLINDER, size=(0.05, 0.03), pos=(0, s * -0.02, 0), quat=(1.0, 1.0, 0.0, 0.0)),
-            ),
+            geoms=(Geom(type=GeomType.CYLINDER, size=(0.05, 0.03), pos=(0, s * -0.02, 0), quat=(1.0, 1.0, 0.0, 0.0)),),
             rgba=_LEG_RGBA,
         ),
         Body(
@@ -373,7 +375,9 @@ def _leg(side: str) -> tuple[Body, ...]:
             parent=n + "hip_roll_link",
             pos=(0.0, s * 0.11536, 0.0),
             inertial=Inertial(
-                pos=(0.00746, s * -0.02346, -0.08193), quat=iq["hip_pitch"], mass=4.152,
+                pos=(0.00746, s * -0.02346, -0.08193),
+                quat=iq["hip_pitch"],
+                mass=4.152,
                 diaginertia=(0.0829503, 0.0821457, 0.00510909),
             ),
             joint=Joint(
@@ -391,10 +395,14 @@ def _leg(side: str) -> tuple[Body, ...]:
             parent=n + "hip_pitch_link",
             pos=(0.0, 0.0, -0.4),
             inertial=Inertial(
-                pos=(-0.00136, s * -0.00512, -0.1384), quat=iq["knee"], mass=1.721,
+                pos=(-0.00136, s * -0.00512, -0.1384),
+                quat=iq["knee"],
+                mass=1.721,
                 diaginertia=(0.0125237, 0.0123104, 0.0019428),
             ),
-            joint=Joint(name=n + "knee", axis=(0, 1, 0), range=(-0.26, 2.05), torque_limit=300.0, default_pos=0.3, **_KNEE),
+            joint=Joint(
+                name=n + "knee", axis=(0, 1, 0), range=(-0.26, 2.05), torque_limit=300.0, default_pos=0.3, **_KNEE
+            ),
             geoms=(
                 cap(size=(0.025,), fromto=(0.02, 0, -0.4, 0.02, 0, 0)),
                 Geom(type=GeomType.SPHERE, size=(0.05,), pos=(0, 0, -0.115)),
@@ -406,7 +414,9 @@ def _leg(side: str) -> tuple[Body, ...]:
             parent=n + "knee_link",
             pos=(0.0, 0.0, -0.4),
             inertial=Inertial(
-                pos=(0.06722, s * 0.00015, -0.04497), quat=iq["ankle"], mass=0.446,
+                pos=(0.06722, s * 0.00015, -0.04497),
+                quat=iq["ankle"],
+                mass=0.446,
                 diaginertia=(0.00220848, 0.00218961, 0.000214202),
             ),
             joint=Joint(
@@ -449,7 +459,9 @@ def _arm(side: str) -> tuple[Body, ...]:
             pos=(0.0055, s * 0.15535, 0.42999),
             quat=(0.976296, s * 0.216438, 0.0, 0.0),
             inertial=Inertial(
-                pos=(0.005045, s * 0.053657, -0.015715), quat=iq["pitch"], mass=1.033,
+                pos=(0.005045, s * 0.053657, -0.015715),
+                quat=iq["pitch"],
+                mass=1.033,
                 diaginertia=(0.00129936, 0.000987113, 0.000858198),
             ),
             joint=Joint(name=n + "shoulder_pitch", axis=(0, 1, 0), range=(-2.87, 2.87), torque_limit=40.0, **_SHOULDER),
@@ -461,13 +473,17 @@ def _arm(side: str) -> tuple[Body, ...]:
             pos=(-0.0055, s * 0.0565, -0.0165),
             quat=(0.976296, s * -0.216438, 0.0, 0.0),
             inertial=Inertial(
-                pos=(0.000679, s * 0.00115, -0.094076), quat=iq["roll"], mass=0.793,
+                pos=(0.000679, s * 0.00115, -0.094076),
+                quat=iq["roll"],
+                mass=0.793,
                 diaginertia=(0.00170388, 0.00158256, 0.00100336),
             ),
             joint=Joint(name=n + "shoulder_roll", axis=(1, 0, 0), range=roll_range, torque_limit=40.0, **_SHOULDER),
             geoms=(
                 Geom(
-                    type=GeomType.CAPSULE, size=(0.04,), fromto=(0, s * 0.01, 0.008, 0, s * -0.07, -0.02),
+                    type=GeomType.CAPSULE,
+                    size=(0.04,),
+                    fromto=(0, s * 0.01, 0.008, 0, s * -0.07, -0.02),
                     name=n + "shoulder",
                 ),
             ),
@@ -478,7 +494,9 @@ def _arm(side: str) -> tuple[Body, ...]:
             parent=n + "shoulder_roll_link",
             pos=(0.0, 0.0, -0.1343),
             inertial=Inertial(
-                pos=(0.01365, s * 0.002767, -0.16266), quat=iq["yaw"], mass=0.839,
+                pos=(0.01365, s * 0.002767, -0.16266),
+                quat=iq["yaw"],
+                mass=0.839,
                 diaginertia=(0.00408038, 0.00370367, 0.000622687),
             ),
             joint=Joint(name=n + "shoulder_yaw", axis=(0, 0, 1), range=yaw_range, torque_limit=18.0, **_SHOULDER),
@@ -490,7 +508,9 @@ def _arm(side: str) -> tuple[Body, ...]:
             parent=n + "shoulder_yaw_link",
             pos=(0.0185, 0.0, -0.198),
             inertial=Inertial(
-                pos=(0.15908, s * -0.000144, -0.015776), quat=iq["elbow"], mass=0.669,
+                pos=(0.15908, s * -0.000144, -0.015776),
+                quat=iq["elbow"],
+                mass=0.669,
                 diaginertia=(0.00601829, 0.00600579, 0.000408305),
             ),
             joint=Joint(name=n + "elbow", axis=(0, 1, 0), range=(-1.25, 2.61), torque_limit=18.0, **_ELBOW),
@@ -510,7 +530,9 @@ def _h1_bodies() -> tuple[Body, ...]:
         parent=None,
         pos=(0.0, 0.0, 1.06),
         inertial=Inertial(
-            pos=(-0.0002, 4e-05, -0.04522), quat=(0.498303, 0.499454, -0.500496, 0.501741), mass=5.39,
+            pos=(-0.0002, 4e-05, -0.04522),
+            quat=(0.498303, 0.499454, -0.500496, 0.501741),
+            mass=5.39,
             diaginertia=(0.0490211, 0.0445821, 0.00824619),
         ),
         rgba=_TORSO_RGBA,
@@ -520,7 +542,9 @@ def _h1_bodies() -> tuple[Body, ...]:
         parent="pelvis",
         pos=(0.0, 0.0, 0.0),
         inertial=Inertial(
-            pos=(0.000489, 0.002797, 0.20484), quat=(0.999989, -0.00130808, -0.00282289, -0.00349105), mass=17.789,
+            pos=(0.000489, 0.002797, 0.20484),
+            quat=(0.999989, -0.00130808, -0.00282289, -0.00349105),
+            mass=17.789,
             diaginertia=(0.487315, 0.409628, 0.127837),
         ),
         joint=Joint(name="torso", axis=(0, 0, 1), range=(-2.35, 2.35), torque_limit=200.0, **_TORSO),
@@ -573,7 +597,7 @@ class SpecOptions:
     extra_excludes: tuple[tuple[str, str], ...] = field(default_factory=tuple)
 
 
-def build_spec(desc: RobotDescription = H1, options: SpecOptions = SpecOptions()) -> "mujoco.MjSpec":  # noqa: F821
+def build_spec(desc: RobotDescription = H1, options: SpecOptions = SpecOptions()) -> mujoco.MjSpec:  # noqa: F821
     """Build the MuJoCo model specification of ``desc``.
 
     The model has one free joint (the root, named ``desc.root_joint_name``), one hinge per table
@@ -636,7 +660,9 @@ def build_spec(desc: RobotDescription = H1, options: SpecOptions = SpecOptions()
                 kw["pos"], kw["quat"] = list(g.pos), list(g.quat)
             b.add_geom(name=g.name or f"{body.name}_geom{k}", **kw)
         for s in body.sites:
-            b.add_site(name=s.name, pos=list(s.pos), size=[0.01, 0.005, 0.005], group=4)  # unused sizes: MuJoCo defaults
+            b.add_site(
+                name=s.name, pos=list(s.pos), size=[0.01, 0.005, 0.005], group=4
+            )  # unused sizes: MuJoCo defaults
 
     for a, b in (*desc.contact_excludes, *options.extra_excludes):
         spec.add_exclude(bodyname1=a, bodyname2=b)
@@ -660,21 +686,37 @@ def _add_scene(spec) -> None:
     spec.visual.global_.azimuth = 160
     spec.visual.global_.elevation = -20
     spec.add_texture(
-        name="skybox", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX, builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
-        rgb1=[0.3, 0.5, 0.7], rgb2=[0.0, 0.0, 0.0], width=512, height=3072,
+        name="skybox",
+        type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
+        builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
+        rgb1=[0.3, 0.5, 0.7],
+        rgb2=[0.0, 0.0, 0.0],
+        width=512,
+        height=3072,
     )
     spec.add_texture(
-        name="groundplane", type=mujoco.mjtTexture.mjTEXTURE_2D, builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
-        mark=mujoco.mjtMark.mjMARK_EDGE, rgb1=[0.2, 0.3, 0.4], rgb2=[0.1, 0.2, 0.3], markrgb=[0.8, 0.8, 0.8],
-        width=300, height=300,
+        name="groundplane",
+        type=mujoco.mjtTexture.mjTEXTURE_2D,
+        builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
+        mark=mujoco.mjtMark.mjMARK_EDGE,
+        rgb1=[0.2, 0.3, 0.4],
+        rgb2=[0.1, 0.2, 0.3],
+        markrgb=[0.8, 0.8, 0.8],
+        width=300,
+        height=300,
     )
     mat = spec.add_material(name="groundplane", texrepeat=[5, 5], reflectance=0.2, texuniform=True)
     mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "groundplane"
     spec.worldbody.add_light(name="sun", pos=[0, 0, 3.5], dir=[0, 0, -1], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
     spec.worldbody.add_light(name="spot", pos=[0, -2, 4], dir=[0, 0.4, -1], cutoff=60)
     spec.worldbody.add_geom(
-        name=FLOOR_GEOM, type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05], material="groundplane",
-        contype=1, conaffinity=1, group=0,
+        name=FLOOR_GEOM,
+        type=mujoco.mjtGeom.mjGEOM_PLANE,
+        size=[0, 0, 0.05],
+        material="groundplane",
+        contype=1,
+        conaffinity=1,
+        group=0,
     )
 
 
@@ -725,7 +767,9 @@ def _bare_spec(desc: RobotDescription):
         for g in body.geoms:
             pos, quat, size = g.frame()
             b.add_geom(
-                type=getattr(mujoco.mjtGeom, "mjGEOM_" + g.type.name), pos=list(pos), quat=list(quat),
+                type=getattr(mujoco.mjtGeom, "mjGEOM_" + g.type.name),
+                pos=list(pos),
+                quat=list(quat),
                 size=list(size) + [0.0] * (3 - len(size)),
             )
     return spec

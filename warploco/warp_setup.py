@@ -33,7 +33,8 @@ def init_warp(*, quiet: bool = True):
             wp.config.kernel_cache_dir = str(cache)
         elif Path(wp.config.kernel_cache_dir or "") != cache:
             log.warning("Warp was initialised before warploco; kernel cache stays at %s", wp.config.kernel_cache_dir)
-        wp.config.quiet = quiet
+        # Warp logs every module load at INFO; keep warnings and errors only.
+        wp.config.log_level = wp.LOG_WARNING if quiet else wp.LOG_INFO
         wp.init()
         init_warp._done = True
     return wp

@@ -224,7 +224,9 @@ class EnvCfg:
         if self.commands.num_hand_targets < 1:
             raise ValueError("commands.num_hand_targets must be >= 1")
         if self.control.nonfinite_action not in ("zero", "error"):
-            raise ValueError(f"control.nonfinite_action must be 'zero' or 'error', got {self.control.nonfinite_action!r}")
+            raise ValueError(
+                f"control.nonfinite_action must be 'zero' or 'error', got {self.control.nonfinite_action!r}"
+            )
         if not self.control.action_clip > 0:
             raise ValueError("control.action_clip must be > 0")
         for name in ("lin_vel", "yaw_rate", "hand_pos", "action", "action_rate", "prior"):

@@ -94,7 +94,9 @@ class H1GoalEnv:
         self.robot = robot
         self.use_graph = use_graph
         self._graph = None
-        self.torch_device = torch.device("cuda", wp.get_device(self.device).ordinal) if "cuda" in self.device else torch.device("cpu")
+        self.torch_device = (
+            torch.device("cuda", wp.get_device(self.device).ordinal) if "cuda" in self.device else torch.device("cpu")
+        )
         with wp.ScopedDevice(self.device):
             self._build_model()
             self._build_buffers(motion_lib)
@@ -105,9 +107,7 @@ class H1GoalEnv:
 
     def _build_model(self) -> None:
         cfg, robot = self.cfg, self.robot
-        spec = robot_mod.build_spec(
-            robot, robot_mod.SpecOptions(scene=True, self_collisions=cfg.sim.self_collisions)
-        )
+        spec = robot_mod.build_spec(robot, robot_mod.SpecOptions(scene=True, self_collisions=cfg.sim.self_collisions))
         mjm = spec.compile()
         mjm.opt.timestep = cfg.sim.dt
         mjm.opt.iterations = cfg.sim.solver_iterations
@@ -210,7 +210,11 @@ class H1GoalEnv:
         if motion_lib is not None:
             hand = np.asarray(motion_lib.hand_targets(), np.float32).reshape(-1, 2, 3)
             ref_qpos, ref_qvel = motion_lib.qpos_qvel(np.arange(motion_lib.num_frames))
-            ref_ee_h = _heading_relative(motion_lib)
+            if tuple(motion_lib.body_names) != robot_mod.END_EFFECTOR_SITES:
+                raise ValueError(
+                    f"motion library body_names {motion_lib.body_names}, expected {robot_mod.END_EFFECTOR_SITES}"
+                )
+            ref_ee_h = motion_lib.end_effectors_heading()
         else:
             hand = k_cmd.default_hand_targets(cfg.commands.num_hand_targets, cfg.commands.hand_target_seed)
             ref_qpos = np.asarray(self.default_qpos.numpy(), np.float64)[None]
@@ -227,7 +231,9 @@ class H1GoalEnv:
         lib_qpos = wp.array(np.asarray(ref_qpos, np.float32)[pick], dtype=wp.float32)
         lib_ee = wp.array(np.asarray(ref_ee_h, np.float32)[pick], dtype=wp.vec3)
         self.prior_library = z(len(pick), k_prior.feature_dim(na, 4))
-        k_prior.prior_features(lib_qpos, self.qpos_adr, lib_ee, cfg.prior.joint_weight, cfg.prior.ee_weight, self.prior_library)
+        k_prior.prior_features(
+            lib_qpos, self.qpos_adr, lib_ee, cfg.prior.joint_weight, cfg.prior.ee_weight, self.prior_library
+        )
         self.prior_feat = z(n, k_prior.feature_dim(na, 4))
         self.prior_phi = z(n)
 
@@ -262,8 +268,17 @@ class H1GoalEnv:
         k_ctrl.process_actions(self.action_in, cfg.control.action_clip, self.action, self.nonfinite_action_count)
         for _ in range(cfg.sim.decimation):
             k_ctrl.pd_torques(
-                d.qpos, d.qvel, self.action, self.qpos_adr, self.dof_adr, self.default_q, self.kp, self.kd,
-                self.torque_limit, cfg.control.action_scale, d.ctrl,
+                d.qpos,
+                d.qvel,
+                self.action,
+                self.qpos_adr,
+                self.dof_adr,
+                self.default_q,
+                self.kp,
+                self.kd,
+                self.torque_limit,
+                cfg.control.action_scale,
+                d.ctrl,
             )
             mjw.step(m, d)
         k_term.sanitize_state(d.qpos, d.qvel, self.default_qpos, self.nonfinite, self.nonfinite_state_count)
@@ -273,14 +288,32 @@ class H1GoalEnv:
             mjw.com_vel(m, d)
         self._derived_state(self.ee_vel_w)
         k_term.check_terminations(
-            self.term_params, d.qpos, self.nonfinite, self.episode_length, self.terminated, self.time_out,
-            self.reset_buf, self.fall_count,
+            self.term_params,
+            d.qpos,
+            self.nonfinite,
+            self.episode_length,
+            self.terminated,
+            self.time_out,
+            self.reset_buf,
+            self.fall_count,
         )
-        k_prior.prior_features(d.qpos, self.qpos_adr, self.ee_pos_h, cfg.prior.joint_weight, cfg.prior.ee_weight, self.prior_feat)
+        k_prior.prior_features(
+            d.qpos, self.qpos_adr, self.ee_pos_h, cfg.prior.joint_weight, cfg.prior.ee_weight, self.prior_feat
+        )
         k_prior.motion_prior(self.prior_feat, self.prior_library, cfg.prior.sigma, self.prior_phi)
         k_rew.compute_rewards(
-            self.reward_params, self.base_lin_vel_h, self.yaw_rate, self.command, self.ee_pos_h, self.action,
-            self.last_action, self.prior_phi, self.terminated, self.reward, self.reward_terms, self.episode_sums,
+            self.reward_params,
+            self.base_lin_vel_h,
+            self.yaw_rate,
+            self.command,
+            self.ee_pos_h,
+            self.action,
+            self.last_action,
+            self.prior_phi,
+            self.terminated,
+            self.reward,
+            self.reward_terms,
+            self.episode_sums,
             self.errors,
         )
         wp.copy(self.last_action, self.action)
@@ -289,29 +322,71 @@ class H1GoalEnv:
     def _derived_state(self, ee_vel_out) -> None:
         d = self.data
         k_kin.base_state(
-            d.qpos, d.qvel, self.base_lin_vel_h, self.base_ang_vel_b, self.yaw_rate, self.projected_gravity, self.heading
+            d.qpos,
+            d.qvel,
+            self.base_lin_vel_h,
+            self.base_ang_vel_b,
+            self.yaw_rate,
+            self.projected_gravity,
+            self.heading,
         )
         k_kin.end_effectors(
-            d.qpos, d.site_xpos, d.subtree_com, d.cvel, self.ee_site_ids, self.ee_site_body, self.root_body,
-            self.ee_pos_h, self.ee_pos_w, ee_vel_out,
+            d.qpos,
+            d.site_xpos,
+            d.subtree_com,
+            d.cvel,
+            self.ee_site_ids,
+            self.ee_site_body,
+            self.root_body,
+            self.ee_pos_h,
+            self.ee_pos_w,
+            ee_vel_out,
         )
 
     def _reset_envs(self, mask) -> None:
         """Reset the envs in ``mask`` (new state, goal, bookkeeping), then rebuild observations."""
         d = self.data
         k_reset.reset_envs(
-            self.reset_params, mask, self.default_qpos, self.joint_lower, self.joint_upper, self.qpos_adr,
-            self.dof_adr, self.ref_qpos, self.ref_qvel, self.rng_state, d.qpos, d.qvel, d.qacc_warmstart, d.ctrl,
-            d.time, self.action, self.last_action, self.episode_length, self.episode_sums, self.last_episode_length,
+            self.reset_params,
+            mask,
+            self.default_qpos,
+            self.joint_lower,
+            self.joint_upper,
+            self.qpos_adr,
+            self.dof_adr,
+            self.ref_qpos,
+            self.ref_qvel,
+            self.rng_state,
+            d.qpos,
+            d.qvel,
+            d.qacc_warmstart,
+            d.ctrl,
+            d.time,
+            self.action,
+            self.last_action,
+            self.episode_length,
+            self.episode_sums,
+            self.last_episode_length,
             self.last_episode_sums,
         )
-        k_cmd.update_commands(self.command_params, self.hand_targets, mask, self.rng_state, self.command_timer, self.command)
+        k_cmd.update_commands(
+            self.command_params, self.hand_targets, mask, self.rng_state, self.command_timer, self.command
+        )
         # Reset envs have new positions: recompute kinematics before the observations read them.
         mjw.kinematics(self.model, d)
         self._derived_state(self._ee_vel_scratch)
         k_obs.compute_observations(
-            self.obs_params, d.qpos, d.qvel, self.qpos_adr, self.dof_adr, self.default_q, self.last_action,
-            self.command, self.ee_pos_h, self.obs_policy, self.obs_critic,
+            self.obs_params,
+            d.qpos,
+            d.qvel,
+            self.qpos_adr,
+            self.dof_adr,
+            self.default_q,
+            self.last_action,
+            self.command,
+            self.ee_pos_h,
+            self.obs_policy,
+            self.obs_critic,
         )
 
     def capture(self) -> None:
@@ -418,13 +493,3 @@ def _standing_ee_heading(mjm) -> np.ndarray:
     mujoco.mj_kinematics(mjm, d)
     p = np.stack([d.site(n).xpos for n in robot_mod.END_EFFECTOR_SITES])
     return (p - d.qpos[:3])[None]  # identity heading in the keyframe
-
-
-def _heading_relative(motion_lib) -> np.ndarray:
-    """End-effector positions relative to the pelvis in its heading frame, per library frame. Shape: (T, 4, 3)."""
-    q = np.asarray(motion_lib.root_quat, np.float64)
-    w, x, y, z = q.T
-    yaw = np.arctan2(2 * (x * y + w * z), 1 - 2 * (y * y + z * z))
-    rel = np.asarray(motion_lib.body_pos, np.float64) - np.asarray(motion_lib.root_pos, np.float64)[:, None]
-    c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
-    return np.stack([c * rel[..., 0] + s * rel[..., 1], -s * rel[..., 0] + c * rel[..., 1], rel[..., 2]], axis=-1)

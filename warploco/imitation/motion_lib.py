@@ -120,6 +120,14 @@ class MotionLibrary:
         qvel = np.concatenate([self.root_lin_vel[f], ang_b, self.qd[f]], axis=-1)
         return qpos, qvel
 
+    def end_effectors_heading(self) -> np.ndarray:
+        """``body_pos`` relative to the pelvis, in the pelvis heading frame [m] (the frame of the env's
+        ``ee_pos_h`` and of the goal's hand targets). Shape: (T, len(body_names), 3)."""
+        rel = self.body_pos - self.root_pos[:, None]
+        yaw = heading(self.root_quat)
+        c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+        return np.stack([c * rel[..., 0] + s * rel[..., 1], -s * rel[..., 0] + c * rel[..., 1], rel[..., 2]], -1)
+
     def hand_targets(self) -> np.ndarray:
         """Left/right hand positions relative to the pelvis in its heading frame [m]: the goal's
         ``p_L*, p_R*`` (DESIGN.md, eq. 2). Shape: (T, 2, 3)."""
@@ -127,10 +135,7 @@ class MotionLibrary:
             idx = [self.body_names.index(n) for n in ("left_hand", "right_hand")]
         except ValueError:
             raise ValueError(f"hand_targets: body_names {self.body_names} lack left_hand/right_hand") from None
-        rel = self.body_pos[:, idx] - self.root_pos[:, None]
-        yaw = heading(self.root_quat)
-        c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
-        return np.stack([c * rel[..., 0] + s * rel[..., 1], -s * rel[..., 0] + c * rel[..., 1], rel[..., 2]], -1)
+        return self.end_effectors_heading()[:, idx]
 
     # ---- construction --------------------------------------------------------------------
     @classmethod

@@ -12,19 +12,21 @@ Pipeline, batched over every frame of every clip at once:
    orients it (e.g. knee = hip + R_hip(t) (robot thigh)); the pelvis target is the human pelvis
    path scaled by ``s``. The targets are thus the human motion re-posed on the robot's proportions.
 2. **Contacts and grounding.** Stance frames of each foot are the source's (the SMPL ball of the
-   foot low and slow, the criterion of :func:`warploco.imitation.synthetic.foot_skate`). Targets are
-   shifted vertically so the stance balls (the H1's toe-capsule axis, its pivot in heel rise) lie on
-   the ground (at the capsule radius); during each stance the ball target is locked at its mean
+   foot low and slow, :func:`warploco.imitation.quality.source_stance`). Targets are shifted
+   vertically so the stance balls (the H1's toe-capsule axis, its pivot in heel rise) lie on the
+   ground (at the capsule radius); during each stance the ball target is locked at its mean
    ground position and weighted up. The lock's correction moves the whole body (the stance feet's
    mean) and the foot's own points (the rest), interpolated across swings, so no target jumps.
-3. **IK.** :class:`warploco.kernels.fk.PointIK` (Warp Levenberg-Marquardt, analytic Jacobian, hard
+3. **IK.** :class:`warploco.kernels.ik.PointIK` (Warp Levenberg-Marquardt, analytic Jacobian, hard
    joint limits) solves all frames in parallel from a per-frame guess (root from the human pelvis
    pose, joints at the default pose, a weak pull toward it). The solution is smoothed in time
    (Gaussian, ``smooth_sigma`` frames) and a second IK pass starts from the smoothed trajectory,
    regularised toward it: every frame is warm-started from its neighbours without serialising
    the frames (which would forfeit the GPU's parallelism).
 4. **Post.** Frames whose lowest geom point is below the floor are lifted (smoothly); quality is
-   measured (:func:`clip_metrics`) and the library is built with velocities by finite differences.
+   measured (:func:`warploco.imitation.quality.clip_metrics`: key-point errors to the targets and to
+   the scaled human joints, limits, foot skate on the source's stance frames, penetration) and the
+   library is built with velocities by finite differences.
 """
 
 from __future__ import annotations
@@ -35,10 +37,12 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
 from warploco import robot
+from warploco.imitation import quality
 from warploco.imitation import rotations as rot
 from warploco.imitation.motion_lib import MotionLibrary
 from warploco.imitation.smpl import JOINT_INDEX, SMPL_TO_ROBOT, HumanMotion, Skeleton, rest_pose_positions
@@ -99,9 +103,6 @@ T_POSE: dict[str, float] = {"left_shoulder_roll": math.pi / 2, "right_shoulder_r
 T_POSE.update({"left_elbow": math.pi / 2, "right_elbow": math.pi / 2})
 """Joint angles [rad] (others 0) putting the H1 in the SMPL rest pose: arms straight out sideways."""
 
-FOOT_SITES_AND_BALLS = ("left_foot", "right_foot", "left_ball", "right_ball")
-"""Robot points whose stance speed is the reported foot skate."""
-
 
 @dataclass(frozen=True, kw_only=True)
 class RetargetConfig:
@@ -120,9 +121,9 @@ class RetargetConfig:
     """Second pass: pull toward the smoothed first pass [1/rad^2]."""
     smooth_sigma: float = 1.0
     """Gaussian smoothing of joint angles and root pose [frames] (0: none)."""
-    stance_height: float = 0.03
+    stance_height: float = quality.STANCE_HEIGHT
     """Contact: SMPL ball of the foot less than this above its lowest point in the clip [m] ..."""
-    stance_speed: float = 0.2
+    stance_speed: float = quality.STANCE_SPEED
     """... and slower than this horizontally [m/s]."""
     stance_weight: float = 10.0
     """Weight multiplier of a locked stance ball."""
@@ -182,37 +183,42 @@ def fit_scale(human_rest: np.ndarray, robot_rest: np.ndarray, config: RetargetCo
     return num / den
 
 
-def stance_mask(points: np.ndarray, fps: float, *, height: float, speed: float) -> np.ndarray:
-    """Contact frames of each point (T, F) bool: less than ``height`` [m] above its lowest position
-    and slower than ``speed`` [m/s] horizontally (as :func:`warploco.imitation.synthetic.foot_skate`).
+class Targets(NamedTuple):
+    """IK targets of one clip and what the quality report measures against (:func:`build_targets`)."""
 
-    Args:
-        points: (T, F, 3) world positions [m].
-    """
-    v = np.linalg.norm(np.gradient(points[..., :2], 1.0 / fps, axis=0), axis=-1)
-    return (points[..., 2] - points[..., 2].min(axis=0) < height) & (v < speed)
+    pos: np.ndarray
+    """Key point targets [m], world: the human re-posed on the robot's bones. Shape: (T, K, 3)."""
+    weight: np.ndarray
+    """IK weights [1/m^2]. Shape: (T, K)."""
+    root_quat: np.ndarray
+    """Initial root orientation (w, x, y, z) from the human pelvis. Shape: (T, 4)."""
+    stance: np.ndarray
+    """Stance frames of the source's left / right foot (:func:`~warploco.imitation.quality.source_stance`).
+    Shape: (T, 2), bool."""
+    human_pos: np.ndarray
+    """The scaled human joint of each key point [m], world (scaled pelvis path + scale (joint -
+    pelvis), the same vertical grounding shift as ``pos``, no stance lock); NaN for key points without
+    a human joint. Shape: (T, K, 3)."""
 
 
 def build_targets(
     motion: HumanMotion, robot_rest: np.ndarray, scale: float, config: RetargetConfig = RetargetConfig()
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """IK targets of one clip (steps 1-2 of the module docstring).
-
-    Returns:
-        targets: (T, K, 3) key point targets [m], world.
-        weights: (T, K) IK weights.
-        root_quat: (T, 4) initial root orientation (w, x, y, z) from the human pelvis.
-    """
+) -> Targets:
+    """IK targets of one clip (steps 1-2 of the module docstring)."""
     kps = config.keypoints
     index = {k.name: i for i, k in enumerate(kps)}
     n = motion.num_frames
     jrot = motion.joint_rot
     pelvis = motion.joint_pos[:, JOINT_INDEX["pelvis"]]
+    pelvis_path = pelvis[:1] + scale * (pelvis - pelvis[:1])  # the path scaled about its start ...
+    pelvis_path[:, 2] = scale * pelvis[:, 2]  # ... and about the floor
     tgt = np.zeros((n, len(kps), 3))
+    human = np.full((n, len(kps), 3), np.nan)
     for i, k in enumerate(kps):
+        if k.human is not None:
+            human[:, i] = pelvis_path + scale * (motion.joint_pos[:, JOINT_INDEX[k.human]] - pelvis)
         if k.parent is None:
-            tgt[:, i] = pelvis[:1] + scale * (pelvis - pelvis[:1])  # the path scaled about its start
-            tgt[:, i, 2] = scale * pelvis[:, 2]
+            tgt[:, i] = pelvis_path
             continue
         p = index[k.parent]
         if p >= i:
@@ -223,11 +229,12 @@ def build_targets(
 
     # Contacts from the source's balls of the feet; ground the stance balls, lock them.
     balls = [index[f"{s}_ball"] for s in ("left", "right")]
-    src = motion.joint_pos[:, [JOINT_INDEX[kps[b].human] for b in balls]]
-    stance = stance_mask(src, motion.fps, height=config.stance_height, speed=config.stance_speed)
+    stance = quality.source_stance(motion, height=config.stance_height, speed=config.stance_speed)
     ground = robot.FOOT_CAPSULE_RADIUS
     bz = tgt[:, balls, 2]
-    tgt[..., 2] += ground - (np.median(bz[stance]) if stance.any() else bz.min())
+    dz = ground - (np.median(bz[stance]) if stance.any() else bz.min())
+    tgt[..., 2] += dz
+    human[..., 2] += dz
     # Lock each stance ball at its mean ground position: correction c_f = lock - raw target on the
     # stance frames of foot f. The stance feet's mean correction (interpolated across flights,
     # smoothed) moves the whole body, so a stance leg keeps the raw chain's geometry; each foot's
@@ -252,7 +259,7 @@ def build_targets(
                 rel = _interp_gaps(np.nan_to_num(corr[f] - body), known)
                 tgt[:, [index[f"{side}_{x}"] for x in ("ankle", "foot", "ball")]] += rel[:, None]
     root_quat = rot.quat_mul(jrot[:, JOINT_INDEX["pelvis"]], rot.matrix_to_quat(SMPL_TO_ROBOT.T))
-    return tgt, weights, rot.quat_continuous(root_quat)
+    return Targets(pos=tgt, weight=weights, root_quat=rot.quat_continuous(root_quat), stance=stance, human_pos=human)
 
 
 def _interp_gaps(x: np.ndarray, known: np.ndarray) -> np.ndarray:
@@ -282,119 +289,6 @@ def smooth(x: np.ndarray, sigma: float) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------------------------
-# Geometry: lowest point of the robot's geoms (ground penetration)
-
-
-class _Geoms:
-    """Robot collision geoms (from the compiled MJCF) for a vectorised lowest-point computation."""
-
-    def __init__(self, model):
-        import mujoco
-
-        m = robot.compile_model()
-        ids = [g for g in range(m.ngeom) if m.geom_type[g] != mujoco.mjtGeom.mjGEOM_PLANE]
-        names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, int(m.geom_bodyid[g])) for g in ids]
-        self.body = np.array([model.body_index(n) for n in names])
-        self.pos, self.quat = m.geom_pos[ids].copy(), m.geom_quat[ids].copy()
-        self.type, self.size = m.geom_type[ids].copy(), m.geom_size[ids].copy()
-        self.kinds = {
-            k: self.type == getattr(mujoco.mjtGeom, f"mjGEOM_{k}") for k in ("SPHERE", "CAPSULE", "CYLINDER", "BOX")
-        }
-        if sum(v.sum() for v in self.kinds.values()) != len(ids):
-            raise ValueError("lowest point: unsupported geom type in the robot model")
-
-    def lowest(self, xpos: np.ndarray, xquat: np.ndarray) -> np.ndarray:
-        """Lowest world z [m] over all geoms per frame. xpos (T, nbody, 3), xquat (T, nbody, 4) -> (T,)."""
-        bq = xquat[:, self.body]
-        cz = (xpos[:, self.body] + rot.quat_rotate(bq, self.pos))[..., 2]
-        rz = rot.quat_to_matrix(rot.quat_mul(bq, self.quat))[..., 2, :]  # world z of each local axis
-        s, kd = self.size, self.kinds
-        drop = np.where(kd["SPHERE"], s[:, 0], 0.0)
-        drop = drop + np.where(kd["CAPSULE"], s[:, 1] * np.abs(rz[..., 2]) + s[:, 0], 0.0)
-        cyl = s[:, 1] * np.abs(rz[..., 2]) + s[:, 0] * np.sqrt(np.maximum(0.0, 1.0 - rz[..., 2] ** 2))
-        drop = drop + np.where(kd["CYLINDER"], cyl, 0.0) + np.where(kd["BOX"], (np.abs(rz) * s).sum(-1), 0.0)
-        return (cz - drop).min(axis=1)
-
-
-# --------------------------------------------------------------------------------------------
-# Quality
-
-
-def clip_metrics(
-    q: np.ndarray,
-    points: np.ndarray,
-    targets: np.ndarray,
-    lowest: np.ndarray,
-    fps: float,
-    joint_range: np.ndarray,
-    point_names: Sequence[str],
-) -> dict[str, float]:
-    """Quality of one retargeted clip.
-
-    Args:
-        q: (T, 19) joint angles [rad]; points/targets (T, K, 3) key points and their targets [m];
-        lowest: (T,) lowest geom point [m]; joint_range (19, 2) [rad]; point_names (K,).
-
-    Returns: ``kp_err_mean``/``kp_err_max`` [m], ``limit_violations`` (count of (frame, joint)
-    entries outside the range), ``limit_violation_max`` [rad], ``foot_skate`` [m/s] (foot sites and
-    balls, :func:`~warploco.imitation.synthetic.foot_skate`), ``penetration`` [m] (deepest point below z = 0).
-    """
-    from warploco.imitation.synthetic import foot_skate
-
-    err = np.linalg.norm(points - targets, axis=-1)
-    over = np.maximum(q - joint_range[:, 1], 0.0) + np.maximum(joint_range[:, 0] - q, 0.0)
-    feet = [list(point_names).index(n) for n in FOOT_SITES_AND_BALLS]
-    return {
-        "kp_err_mean": float(err.mean()),
-        "kp_err_max": float(err.max()),
-        "limit_violations": int((over > 0).sum()),
-        "limit_violation_max": float(over.max()),
-        "foot_skate": foot_skate(points[:, feet], fps),
-        "penetration": float(max(0.0, -lowest.min())),
-    }
-
-
-_COLUMNS = (
-    ("clip", "name", "{}"),
-    ("frames", "frames", "{:d}"),
-    ("scale", "scale", "{:.3f}"),
-    ("kp err mean [m]", "kp_err_mean", "{:.4f}"),
-    ("kp err max [m]", "kp_err_max", "{:.4f}"),
-    ("limit viol [n]", "limit_violations", "{:d}"),
-    ("limit max [rad]", "limit_violation_max", "{:.1e}"),
-    ("skate [m/s]", "foot_skate", "{:.4f}"),
-    ("src skate [m/s]", "source_foot_skate", "{:.4f}"),
-    ("penetr. [m]", "penetration", "{:.4f}"),
-)
-
-
-def format_table(report: dict) -> str:
-    """The per-clip quality table (plus skipped clips and throughput) as text."""
-    rows = [[c[0] for c in _COLUMNS]]
-    for clip in report.get("clips", []):
-        rows.append([fmt.format(clip[key]) for _, key, fmt in _COLUMNS])
-    if "summary" in report and report["clips"]:
-        s = report["summary"]
-        rows.append(["ALL", f"{s['frames']:d}", "", f"{s['kp_err_mean']:.4f}", f"{s['kp_err_max']:.4f}"])
-        rows[-1] += [f"{s['limit_violations']:d}", f"{s['limit_violation_max']:.1e}", f"{s['foot_skate']:.4f}"]
-        rows[-1] += [f"{s['source_foot_skate']:.4f}", f"{s['penetration']:.4f}"]
-    widths = [max(len(r[i]) for r in rows) for i in range(len(_COLUMNS))]
-    lines = [
-        "  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths, strict=True))) for r in rows
-    ]
-    lines.insert(1, "-" * len(lines[0]))
-    for sk in report.get("skipped", []):
-        lines.append(f"skipped {sk['source']}: {sk['error']}")
-    t = report.get("timing")
-    if t:
-        lines.append(
-            f"{t['frames']} frames on {report.get('device')}: {t['frames_per_s']:.0f} frames/s "
-            f"(IK {t['ik_s']:.2f} s, total {t['total_s']:.2f} s, compile excluded)"
-        )
-    return "\n".join(lines)
-
-
-# --------------------------------------------------------------------------------------------
 # Batch driver
 
 
@@ -402,9 +296,7 @@ def format_table(report: dict) -> str:
 class _Clip:
     motion: HumanMotion
     scale: float
-    targets: np.ndarray
-    weights: np.ndarray
-    root_quat0: np.ndarray
+    targets: Targets
 
 
 def _prepare(motion: HumanMotion, skeleton: Skeleton, robot_rest: np.ndarray, config: RetargetConfig) -> _Clip:
@@ -414,18 +306,17 @@ def _prepare(motion: HumanMotion, skeleton: Skeleton, robot_rest: np.ndarray, co
         if not np.all(np.isfinite(getattr(motion, key))):
             raise ValueError(f"{motion.source}: field '{key}': contains NaN or Inf")
     scale = fit_scale(rest_pose_positions(skeleton), robot_rest, config)
-    tgt, w, rq = build_targets(motion, robot_rest, scale, config)
-    return _Clip(motion, scale, tgt, w, rq)
+    return _Clip(motion, scale, build_targets(motion, robot_rest, scale, config))
 
 
-def _solve(ik, arrays: dict, init: tuple, qref: np.ndarray, reg: np.ndarray, iterations: int):
+def _solve(solver, arrays: dict, init: tuple, qref: np.ndarray, reg: np.ndarray, iterations: int):
     import warp as wp
 
-    dev = ik.model.device
-    ik.cand.root_pos.assign(wp.array(init[0].astype(np.float32), dtype=wp.vec3, device=dev))
-    ik.cand.root_quat.assign(wp.array(init[1].astype(np.float32), dtype=wp.quat, device=dev))
-    ik.cand.joint_q.assign(wp.array(init[2].astype(np.float32), device=dev))
-    cur = ik.solve(
+    dev = solver.model.device
+    solver.cand.root_pos.assign(wp.array(init[0].astype(np.float32), dtype=wp.vec3, device=dev))
+    solver.cand.root_quat.assign(wp.array(init[1].astype(np.float32), dtype=wp.quat, device=dev))
+    solver.cand.joint_q.assign(wp.array(init[2].astype(np.float32), device=dev))
+    cur = solver.solve(
         arrays["targets"], arrays["weights"], wp.array(qref.astype(np.float32), device=dev),
         wp.array(reg.astype(np.float32), device=dev), iterations=iterations,
     )  # fmt: skip
@@ -436,19 +327,19 @@ def _solve(ik, arrays: dict, init: tuple, qref: np.ndarray, reg: np.ndarray, ite
     )
 
 
-def _retarget_batch(clips: list[_Clip], model, geoms: _Geoms, config: RetargetConfig) -> tuple[list, float]:
+def _retarget_batch(clips: list[_Clip], model, geoms: quality.RobotGeoms, config: RetargetConfig) -> tuple[list, float]:
     """IK + post-processing of clips solved together. Returns per-clip (root_pos, root_quat, q,
     metrics) and the IK wall time [s]."""
     import warp as wp
 
-    from warploco.kernels import fk
+    from warploco.kernels import fk, ik
 
     lengths = [c.motion.num_frames for c in clips]
     sl = [slice(a, a + n) for a, n in zip(np.cumsum([0, *lengths[:-1]]), lengths, strict=True)]
     n = sum(lengths)
-    tgt = np.concatenate([c.targets for c in clips])
-    wgt = np.concatenate([c.weights for c in clips])
-    rq0 = np.concatenate([c.root_quat0 for c in clips])
+    tgt = np.concatenate([c.targets.pos for c in clips])
+    wgt = np.concatenate([c.targets.weight for c in clips])
+    rq0 = np.concatenate([c.targets.root_quat for c in clips])
     dev = model.device
     arrays = {
         "targets": wp.array(tgt.astype(np.float32), dtype=wp.vec3, device=dev),
@@ -457,15 +348,17 @@ def _retarget_batch(clips: list[_Clip], model, geoms: _Geoms, config: RetargetCo
     qdef = np.tile(robot.H1.default_joint_pos, (n, 1))
     lo, hi = model.joint_range[:, 0], model.joint_range[:, 1]
     t0 = time.perf_counter()
-    ik = fk.PointIK(model, n)
+    solver = ik.PointIK(model, n)
     rp, rq, q = _solve(
-        ik, arrays, (tgt[:, 0], rq0, qdef), qdef, np.full(model.njoint, config.reg_default), config.iterations
+        solver, arrays, (tgt[:, 0], rq0, qdef), qdef, np.full(model.njoint, config.reg_default), config.iterations
     )
     for s in sl:  # temporal smoothing, then a second pass warm-started from (and pulled toward) it
         rp[s] = smooth(rp[s], config.smooth_sigma)
         rq[s] = rot.quat_normalize(smooth(rot.quat_continuous(rq[s]), config.smooth_sigma))
         q[s] = np.clip(smooth(q[s], config.smooth_sigma), lo, hi)
-    rp, rq, q = _solve(ik, arrays, (rp, rq, q), q, np.full(model.njoint, config.reg_smooth), config.refine_iterations)
+    rp, rq, q = _solve(
+        solver, arrays, (rp, rq, q), q, np.full(model.njoint, config.reg_smooth), config.refine_iterations
+    )
     ik_s = time.perf_counter() - t0
     q = np.clip(q, lo, hi)  # float32 -> float64 rounding may sit 1e-8 outside a limit
     xpos, xquat, points = fk.fk_numpy(model, np.concatenate([rp, rq, q], axis=1))
@@ -477,7 +370,11 @@ def _retarget_batch(clips: list[_Clip], model, geoms: _Geoms, config: RetargetCo
         root_pos = rp[s].copy()
         root_pos[:, 2] += lift
         pts = points[s] + np.array([0.0, 0.0, 1.0]) * lift[:, None, None]
-        m = clip_metrics(q[s], pts, c.targets, low[s] + lift, c.motion.fps, model.joint_range, model.point_names)
+        m = quality.clip_metrics(
+            q=q[s], points=pts, targets=c.targets.pos, human_targets=c.targets.human_pos, stance=c.targets.stance,
+            source_feet_pos=quality.source_feet(c.motion), lowest=low[s] + lift, fps=c.motion.fps,
+            joint_range=model.joint_range, point_names=model.point_names,
+        )  # fmt: skip
         if not np.all(np.isfinite(pts)):
             m = None
         out.append((root_pos, rq[s], q[s], m))
@@ -502,11 +399,11 @@ def retarget_motions(
         device: Warp device (``cpu``, ``cuda:0``; default CUDA when present).
         skipped: (source, error) pairs of clips already dropped upstream (loading), for the report.
 
-    Returns: the library (None if no clip survived) and the report dict (also ``format_table``).
+    Returns: the library (None if no clip survived) and the report dict (printable by
+    :func:`warploco.imitation.quality.format_table`).
     """
     from tqdm import tqdm
 
-    from warploco.imitation.synthetic import source_foot_skate
     from warploco.kernels import fk
     from warploco.warp_setup import resolve_device
 
@@ -519,7 +416,7 @@ def retarget_motions(
     skeletons = list(skeletons) if skeletons is not None else [Skeleton.neutral()] * len(motions)
     model = ik_model(config, device)
     robot_rest = robot_rest_keypoints(model)
-    geoms = _Geoms(model)
+    geoms = quality.RobotGeoms(model)
     _warm_up(model)
     report = {"device": device, "skipped": [{"source": s, "error": e} for s, e in skipped], "clips": []}
     t_start = time.perf_counter()
@@ -547,13 +444,13 @@ def retarget_motions(
             report["skipped"].append({"source": clip.motion.source, "error": msg})
             continue
         info = {"name": clip.motion.name, "source": clip.motion.source, "frames": clip.motion.num_frames}
-        m = {**info, "scale": clip.scale, **m, "source_foot_skate": source_foot_skate(clip.motion)}
+        m = {**info, "scale": clip.scale, **m}
         report["clips"].append(m)
         kept.append((clip, rp, rq, q))
     library = None
     if kept:
-        keys = ("kp_err_mean", "kp_err_max", "limit_violations", "limit_violation_max", "foot_skate")
-        keys += ("source_foot_skate", "penetration", "scale")
+        keys = ("kp_err_mean", "kp_err_max", "kp_err_human_mean", "kp_err_human_max", "limit_violations")
+        keys += ("limit_violation_max", "foot_skate", "source_foot_skate", "penetration", "scale")
         library = MotionLibrary.from_trajectories(
             fps=fps.pop(),
             clip_names=[c.motion.name for c, *_ in kept],
@@ -565,27 +462,11 @@ def retarget_motions(
             metrics={k: np.array([c[k] for c in report["clips"]], dtype=np.float64) for k in keys},
             fk_model=fk.fk_model(device=device),
         )
-        report["summary"] = _summary(report["clips"])
+        report["summary"] = quality.summarize(report["clips"])
     total = time.perf_counter() - t_start
     frames = sum(c["frames"] for c in report["clips"])
     report["timing"] = {"frames": frames, "ik_s": ik_s, "total_s": total, "frames_per_s": frames / max(total, 1e-9)}
     return RetargetResult(library=library, report=report)
-
-
-def _summary(clips: list[dict]) -> dict:
-    w = np.array([c["frames"] for c in clips], dtype=np.float64)
-    avg = lambda k: float(np.average([c[k] for c in clips], weights=w))  # noqa: E731
-    return {
-        "clips": len(clips),
-        "frames": int(w.sum()),
-        "kp_err_mean": avg("kp_err_mean"),
-        "kp_err_max": max(c["kp_err_max"] for c in clips),
-        "limit_violations": sum(c["limit_violations"] for c in clips),
-        "limit_violation_max": max(c["limit_violation_max"] for c in clips),
-        "foot_skate": avg("foot_skate"),
-        "source_foot_skate": avg("source_foot_skate"),
-        "penetration": max(c["penetration"] for c in clips),
-    }
 
 
 def _batches(clips: list[_Clip], max_frames: int) -> list[list[_Clip]]:
@@ -603,12 +484,12 @@ def _warm_up(model) -> None:
     """Compile (or load from the cache) the FK and IK kernels outside the timed section."""
     import warp as wp
 
-    from warploco.kernels import fk
+    from warploco.kernels import ik
 
-    ik = fk.PointIK(model, 1)
+    solver = ik.PointIK(model, 1)
     z = wp.zeros((1, model.npoint), dtype=wp.vec3, device=model.device)
     w = wp.zeros((1, model.npoint), dtype=wp.float32, device=model.device)
-    ik.solve(z, w, wp.zeros((1, model.njoint), dtype=wp.float32, device=model.device),
+    solver.solve(z, w, wp.zeros((1, model.njoint), dtype=wp.float32, device=model.device),
              wp.ones(model.njoint, dtype=wp.float32, device=model.device), iterations=1)  # fmt: skip
 
 

@@ -22,9 +22,8 @@ feet are planted exactly (the root translation follows from the planted feet, no
    reaching arm by the same IK toward forward / side / up targets;
 5. ``trans = pelvis - J0`` (AMASS semantics) with the neutral skeleton of `smpl`.
 
-Frames: world z up, x forward at heading 0, metres, radians. Foot skate of a motion is measured
-by `source_foot_skate` (the stance criterion is documented there; the retargeter uses the same
-`foot_skate` on the robot's feet).
+Frames: world z up, x forward at heading 0, metres, radians. The foot skate of a clip is measured by
+:func:`warploco.imitation.quality.source_foot_skate` (the stance criterion is documented there).
 """
 
 from __future__ import annotations
@@ -44,7 +43,6 @@ from warploco.imitation.smpl import (
 from warploco.imitation.smpl import (
     NUM_JOINTS,
     SMPL_TO_ROBOT,
-    HumanMotion,
     Skeleton,
     fk_local_matrices,
 )
@@ -53,9 +51,6 @@ log = logging.getLogger(__name__)
 
 SYNTH_FPS = 120.0
 """Frame rate of the written clips [Hz] (AMASS's usual capture rate)."""
-
-SKATE_JOINTS = (J["left_foot"], J["right_foot"])
-"""Joints whose horizontal speed `source_foot_skate` measures: the SMPL foot (ball-of-foot) joints."""
 
 _KNEE_MIN = np.deg2rad(3.0)  # the pelvis height keeps every knee bent at least this much
 _ENVELOPE_SWING_FROM = 0.7  # swing phase from which the landing leg's reach limits the pelvis height
@@ -112,35 +107,6 @@ CLIP_SPECS: tuple[ClipSpec, ...] = (
     ClipSpec("stand", 4.0, stepping=False, step_width=0.2),
 )
 """The default clip set written by `generate_clips`."""
-
-
-# ----------------------------------------------------------------------------------------- metrics
-
-
-def foot_skate(foot_pos: np.ndarray, fps: float, *, height: float = 0.03, speed: float = 0.2) -> float:
-    """Mean horizontal speed [m/s] of foot points over their stance frames.
-
-    Stance criterion, per point and frame: height above that point's lowest position in the clip
-    below ``height`` [m] **and** horizontal speed below ``speed`` [m/s]. Speeds are central
-    differences (one-sided at the ends). Returns 0.0 when no frame is in stance.
-
-    Args:
-        foot_pos: (T, F, 3) world positions [m], z up (F points, e.g. the feet's contact points).
-        fps: frame rate [Hz].
-    """
-    foot_pos = np.asarray(foot_pos, dtype=np.float64)
-    if foot_pos.ndim != 3 or foot_pos.shape[-1] != 3 or foot_pos.shape[0] < 2:
-        raise ValueError(f"foot_skate: expected foot_pos (T >= 2, F, 3), got {foot_pos.shape}")
-    v = np.linalg.norm(np.gradient(foot_pos[..., :2], 1.0 / fps, axis=0), axis=-1)  # (T, F)
-    h = foot_pos[..., 2] - foot_pos[..., 2].min(axis=0)
-    stance = (h < height) & (v < speed)
-    return float(v[stance].mean()) if np.any(stance) else 0.0
-
-
-def source_foot_skate(motion: HumanMotion, *, height: float = 0.03, speed: float = 0.2) -> float:
-    """Foot skate [m/s] of a human motion: `foot_skate` of the SMPL foot joints (`SKATE_JOINTS`,
-    the balls of the feet, the lowest joints of a standing foot) at the motion's own fps."""
-    return foot_skate(motion.joint_pos[:, list(SKATE_JOINTS)], motion.fps, height=height, speed=speed)
 
 
 # ------------------------------------------------------------------------------------ small helpers

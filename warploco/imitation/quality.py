@@ -1,0 +1,321 @@
+"""Retargeting quality: the per-clip numbers of the report (issue 4 acceptance), the stance criterion
+they are measured on, and the table that prints them.
+
+**Stance frames are the source human's.** A foot is in stance on a frame when its SMPL ball-of-foot
+joint (:data:`SOURCE_FOOT_JOINTS`) is less than :data:`STANCE_HEIGHT` above its lowest position in
+the clip and slower than :data:`STANCE_SPEED` horizontally (:func:`stance_mask`, :func:`source_stance`).
+The retargeter plants the robot's balls of the feet on exactly these frames (``retarget.build_targets``)
+and the foot skate below is measured on them (:func:`foot_contacts`). A stance detected on the
+robot's own feet would be circular: a robot foot sliding faster than ``STANCE_SPEED`` would never
+count as in stance, so such a metric could never report more than 0.2 m/s however badly the feet slid.
+
+Metrics of one clip (:func:`clip_metrics`):
+
+- ``kp_err_mean`` / ``kp_err_max`` [m] (primary): distance from each H1 key point
+  (``retarget.H1_KEYPOINTS``) to its IK target, the human motion *re-posed on the robot's
+  proportions* (every robot rest bone turned by the human joint orienting it, hung from its
+  parent's target; stance balls locked). This is what the IK tracks: it measures the solver, the
+  joint limits and the reach of the robot, not the difference in build between human and robot.
+- ``kp_err_human_mean`` / ``kp_err_human_max`` [m]: distance from each H1 key point that has a
+  human joint (all but the foot sites) to the **scaled human joint itself**: scaled pelvis path +
+  ``scale`` (joint - pelvis), after the same vertical grounding shift as the targets (no stance
+  lock): the acceptance text's literal "distance to its scaled human target". It is anchored at
+  the pelvis and much larger, because the two bodies differ in ways one global scale (fitted on
+  thigh + shank, so the leg *lengths* match) cannot absorb: the H1's hip joints sit 17 cm below
+  the pelvis origin, 4 cm forward of it and 17.5 cm apart, and from the hip pitch joint down its
+  legs hang 20 cm either side of the midline, against the scaled human's hips 9 cm below the
+  pelvis and 14 cm apart with knees and ankles about 10 cm off the midline. With the pelvis
+  matched, every leg point is 8-9 cm off vertically (the scaled human's feet stand about 8 cm
+  above the floor that the targets ground) and 5-15 cm horizontally; the H1's arms are longer
+  (hand site 83 cm from the midline in the T-pose, the scaled human wrist 70 cm). On the synthetic
+  set: 12-13 cm mean (pelvis < 1 cm, shoulders 6-7, hips 9, knees and elbows 14, ankles, balls
+  and hands 15-17), against 2-6 mm for ``kp_err_mean``.
+- ``limit_violations`` (count of (frame, joint) entries outside the range) and
+  ``limit_violation_max`` [rad].
+- ``foot_skate`` [m/s]: mean horizontal speed of the robot's foot points (per foot the foot site
+  and the ball, :data:`ROBOT_FOOT_POINTS`) over their contact frames (:func:`foot_contacts`): the
+  source's foot of that side is in stance **and** the point's target is on the ground (less than
+  ``STANCE_HEIGHT`` above the grounded height, the sole capsule's radius). Both conditions come
+  from the source motion only, never from the robot's. The second keeps the foot site out while
+  it rotates about the planted ball in heel rise (it is then off the ground, and moves 5-8 cm/s
+  horizontally in the target itself when walking at 1-1.4 m/s); the ball, locked on the ground on
+  every stance frame, always counts.
+- ``source_foot_skate`` [m/s]: the mean horizontal speed of the source's ball-of-foot joints over
+  its stance frames (how well the source itself plants its feet; the robot cannot be expected to
+  do better). Here the stance comes from the very points measured, so it is below ``STANCE_SPEED``
+  by construction; a generator's planting is tested independently (``tests/test_synthetic.py``).
+- ``penetration`` [m]: depth of the lowest robot geom point below the floor z = 0 (:class:`RobotGeoms`).
+
+Speeds are central differences (one-sided at the clip ends) of the horizontal positions.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from warploco import robot
+from warploco.imitation import rotations as rot
+from warploco.imitation.smpl import JOINT_INDEX, HumanMotion
+
+STANCE_HEIGHT = 0.03
+"""Stance: a foot's ball less than this above its lowest position in the clip [m] ..."""
+STANCE_SPEED = 0.2
+"""... and slower than this horizontally [m/s]."""
+SOURCE_FOOT_JOINTS = ("left_foot", "right_foot")
+"""SMPL joints (the balls of the feet, the lowest joints of a standing foot) whose stance is the feet's."""
+ROBOT_FOOT_POINTS = (("left_foot", "left_ball"), ("right_foot", "right_ball"))
+"""Robot key points of the left / right foot whose speed on that foot's stance frames is the foot skate."""
+
+
+# --------------------------------------------------------------------------------------------
+# Stance and foot skate
+
+
+def horizontal_speed(points: np.ndarray, fps: float) -> np.ndarray:
+    """Horizontal speed [m/s] of points (T, F, 3) [m] at ``fps`` [Hz], central differences. Shape: (T, F)."""
+    return np.linalg.norm(np.gradient(points[..., :2], 1.0 / fps, axis=0), axis=-1)
+
+
+def stance_mask(
+    points: np.ndarray, fps: float, *, height: float = STANCE_HEIGHT, speed: float = STANCE_SPEED
+) -> np.ndarray:
+    """Contact frames of each point (T, F) bool: less than ``height`` [m] above its lowest position
+    and slower than ``speed`` [m/s] horizontally.
+
+    Args:
+        points: (T, F, 3) world positions [m], z up.
+        fps: frame rate [Hz].
+    """
+    return (points[..., 2] - points[..., 2].min(axis=0) < height) & (horizontal_speed(points, fps) < speed)
+
+
+def foot_skate(foot_pos: np.ndarray, fps: float, stance: np.ndarray) -> float:
+    """Mean horizontal speed [m/s] of foot points over the given stance frames (0.0 if there are none).
+
+    Args:
+        foot_pos: (T >= 2, F, 3) world positions [m], z up.
+        fps: frame rate [Hz].
+        stance: (T, F) bool, the frames on which each point should be still (e.g. the source's
+            stance, :func:`source_stance`, repeated for every point of a foot).
+    """
+    foot_pos = np.asarray(foot_pos, dtype=np.float64)
+    if foot_pos.ndim != 3 or foot_pos.shape[-1] != 3 or foot_pos.shape[0] < 2:
+        raise ValueError(f"foot_skate: expected foot_pos (T >= 2, F, 3), got {foot_pos.shape}")
+    stance = np.asarray(stance, dtype=bool)
+    if stance.shape != foot_pos.shape[:2]:
+        raise ValueError(f"foot_skate: stance shape {stance.shape}, expected {foot_pos.shape[:2]}")
+    v = horizontal_speed(foot_pos, fps)
+    return float(v[stance].mean()) if stance.any() else 0.0
+
+
+def foot_contacts(
+    stance: np.ndarray,
+    foot_targets: np.ndarray,
+    *,
+    ground: float = robot.FOOT_CAPSULE_RADIUS,
+    height: float = STANCE_HEIGHT,
+) -> np.ndarray:
+    """Frames on which each robot foot point should be still: its foot is in stance in the source
+    and its target is less than ``height`` [m] above ``ground``.
+
+    Args:
+        stance: (T, F) bool, the source stance of each point's foot (e.g. :func:`source_stance`
+            repeated for the points of a foot).
+        foot_targets: (T, F, 3) the points' targets [m] (the source motion re-posed on the robot).
+        ground: target height of a point on the floor [m]: the H1's foot sites and balls lie on the
+            sole capsules' axis, which the targets put at the capsule radius when grounded.
+
+    Returns: (T, F) bool.
+    """
+    return np.asarray(stance, dtype=bool) & (foot_targets[..., 2] - ground < height)
+
+
+def source_feet(motion: HumanMotion) -> np.ndarray:
+    """World positions [m] of the source's :data:`SOURCE_FOOT_JOINTS` (left, right). Shape: (T, 2, 3)."""
+    return motion.joint_pos[:, [JOINT_INDEX[j] for j in SOURCE_FOOT_JOINTS]]
+
+
+def source_stance(motion: HumanMotion, *, height: float = STANCE_HEIGHT, speed: float = STANCE_SPEED) -> np.ndarray:
+    """Stance frames of the source's left / right foot (:func:`stance_mask` of its balls). Shape: (T, 2), bool."""
+    return stance_mask(source_feet(motion), motion.fps, height=height, speed=speed)
+
+
+def source_foot_skate(
+    motion: HumanMotion,
+    stance: np.ndarray | None = None,
+    *,
+    height: float = STANCE_HEIGHT,
+    speed: float = STANCE_SPEED,
+) -> float:
+    """Foot skate [m/s] of a human motion: :func:`foot_skate` of its balls of the feet over ``stance``
+    (T, 2) (default: :func:`source_stance` with ``height``, ``speed``) at the motion's own fps."""
+    stance = source_stance(motion, height=height, speed=speed) if stance is None else stance
+    return foot_skate(source_feet(motion), motion.fps, stance)
+
+
+# --------------------------------------------------------------------------------------------
+# Geometry: lowest point of the robot's geoms (ground penetration)
+
+
+class RobotGeoms:
+    """The H1's collision geoms (from the compiled MJCF) for a vectorised lowest-point computation.
+
+    Args:
+        model: an :class:`~warploco.kernels.fk.FkModel` of the H1 (its body order indexes ``xpos``).
+    """
+
+    def __init__(self, model):
+        import mujoco
+
+        m = robot.compile_model()
+        ids = [g for g in range(m.ngeom) if m.geom_type[g] != mujoco.mjtGeom.mjGEOM_PLANE]
+        names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, int(m.geom_bodyid[g])) for g in ids]
+        self.body = np.array([model.body_index(n) for n in names])
+        self.pos, self.quat = m.geom_pos[ids].copy(), m.geom_quat[ids].copy()
+        self.type, self.size = m.geom_type[ids].copy(), m.geom_size[ids].copy()
+        self.kinds = {
+            k: self.type == getattr(mujoco.mjtGeom, f"mjGEOM_{k}") for k in ("SPHERE", "CAPSULE", "CYLINDER", "BOX")
+        }
+        if sum(v.sum() for v in self.kinds.values()) != len(ids):
+            raise ValueError("lowest point: unsupported geom type in the robot model")
+
+    def lowest(self, xpos: np.ndarray, xquat: np.ndarray) -> np.ndarray:
+        """Lowest world z [m] over all geoms per frame. xpos (T, nbody, 3), xquat (T, nbody, 4) -> (T,)."""
+        bq = xquat[:, self.body]
+        cz = (xpos[:, self.body] + rot.quat_rotate(bq, self.pos))[..., 2]
+        rz = rot.quat_to_matrix(rot.quat_mul(bq, self.quat))[..., 2, :]  # world z of each local axis
+        s, kd = self.size, self.kinds
+        drop = np.where(kd["SPHERE"], s[:, 0], 0.0)
+        drop = drop + np.where(kd["CAPSULE"], s[:, 1] * np.abs(rz[..., 2]) + s[:, 0], 0.0)
+        cyl = s[:, 1] * np.abs(rz[..., 2]) + s[:, 0] * np.sqrt(np.maximum(0.0, 1.0 - rz[..., 2] ** 2))
+        drop = drop + np.where(kd["CYLINDER"], cyl, 0.0) + np.where(kd["BOX"], (np.abs(rz) * s).sum(-1), 0.0)
+        return (cz - drop).min(axis=1)
+
+
+# --------------------------------------------------------------------------------------------
+# Per-clip metrics, summary, table
+
+
+def clip_metrics(
+    *,
+    q: np.ndarray,
+    points: np.ndarray,
+    targets: np.ndarray,
+    human_targets: np.ndarray,
+    stance: np.ndarray,
+    source_feet_pos: np.ndarray,
+    lowest: np.ndarray,
+    fps: float,
+    joint_range: np.ndarray,
+    point_names: Sequence[str],
+) -> dict[str, float]:
+    """Quality of one retargeted clip (the metrics of the module docstring).
+
+    Args:
+        q: (T, 19) joint angles [rad].
+        points: (T, K, 3) robot key points [m], world.
+        targets: (T, K, 3) their IK targets (re-posed human) [m]; also the contact heights of the feet.
+        human_targets: (T, K, 3) the scaled human joint of each key point [m]; NaN for key points
+            without a human joint (left out of ``kp_err_human_*``).
+        stance: (T, 2) bool, stance frames of the source's left / right foot.
+        source_feet_pos: (T, 2, 3) the source's balls of the feet [m] (:func:`source_feet`).
+        lowest: (T,) lowest robot geom point [m].
+        fps: frame rate [Hz].
+        joint_range: (19, 2) joint limits [rad].
+        point_names: (K,) key point names (must include :data:`ROBOT_FOOT_POINTS`).
+
+    Returns: ``kp_err_mean``, ``kp_err_max``, ``kp_err_human_mean``, ``kp_err_human_max`` [m],
+    ``limit_violations`` [count], ``limit_violation_max`` [rad], ``foot_skate``,
+    ``source_foot_skate`` [m/s], ``penetration`` [m].
+    """
+    err = np.linalg.norm(points - targets, axis=-1)
+    has_human = np.all(np.isfinite(human_targets), axis=(0, 2))
+    if not has_human.any():
+        raise ValueError("clip_metrics: no key point has a human target")
+    err_h = np.linalg.norm(points[:, has_human] - human_targets[:, has_human], axis=-1)
+    over = np.maximum(q - joint_range[:, 1], 0.0) + np.maximum(joint_range[:, 0] - q, 0.0)
+    names = list(point_names)
+    feet = [names.index(n) for foot in ROBOT_FOOT_POINTS for n in foot]
+    per_point = np.repeat(stance, [len(foot) for foot in ROBOT_FOOT_POINTS], axis=1)  # each point: its foot's stance
+    contact = foot_contacts(per_point, targets[:, feet])
+    return {
+        "kp_err_mean": float(err.mean()),
+        "kp_err_max": float(err.max()),
+        "kp_err_human_mean": float(err_h.mean()),
+        "kp_err_human_max": float(err_h.max()),
+        "limit_violations": int((over > 0).sum()),
+        "limit_violation_max": float(over.max()),
+        "foot_skate": foot_skate(points[:, feet], fps, contact),
+        "source_foot_skate": foot_skate(source_feet_pos, fps, stance),
+        "penetration": float(max(0.0, -lowest.min())),
+    }
+
+
+def summarize(clips: Sequence[dict]) -> dict:
+    """Over all clips: frame-weighted means of the mean errors and skates, maxima of the maxima,
+    sums of the counts. ``clips``: :func:`clip_metrics` dicts with ``frames``."""
+    w = np.array([c["frames"] for c in clips], dtype=np.float64)
+
+    def avg(k):
+        return float(np.average([c[k] for c in clips], weights=w))
+
+    def top(k):
+        return max(c[k] for c in clips)
+
+    return {
+        "clips": len(clips),
+        "frames": int(w.sum()),
+        "kp_err_mean": avg("kp_err_mean"),
+        "kp_err_max": top("kp_err_max"),
+        "kp_err_human_mean": avg("kp_err_human_mean"),
+        "kp_err_human_max": top("kp_err_human_max"),
+        "limit_violations": sum(c["limit_violations"] for c in clips),
+        "limit_violation_max": top("limit_violation_max"),
+        "foot_skate": avg("foot_skate"),
+        "source_foot_skate": avg("source_foot_skate"),
+        "penetration": top("penetration"),
+    }
+
+
+_COLUMNS = (
+    ("clip", "name", "{}"),
+    ("frames", "frames", "{:d}"),
+    ("scale", "scale", "{:.3f}"),
+    ("kp err mean [m]", "kp_err_mean", "{:.4f}"),
+    ("kp err max [m]", "kp_err_max", "{:.4f}"),
+    ("human err mean [m]", "kp_err_human_mean", "{:.4f}"),
+    ("human err max [m]", "kp_err_human_max", "{:.4f}"),
+    ("limit viol [n]", "limit_violations", "{:d}"),
+    ("limit max [rad]", "limit_violation_max", "{:.1e}"),
+    ("skate [m/s]", "foot_skate", "{:.4f}"),
+    ("src skate [m/s]", "source_foot_skate", "{:.4f}"),
+    ("penetr. [m]", "penetration", "{:.4f}"),
+)
+"""Table columns: header, report key, format."""
+
+
+def format_table(report: dict) -> str:
+    """The per-clip quality table (plus an ``ALL`` row from ``report["summary"]``, skipped clips and
+    throughput) as text. ``report``: ``retarget.RetargetResult.report``."""
+    rows = [[c[0] for c in _COLUMNS]]
+    for clip in report.get("clips", []):
+        rows.append([fmt.format(clip[key]) for _, key, fmt in _COLUMNS])
+    if "summary" in report and report["clips"]:
+        s = {**report["summary"], "name": "ALL"}
+        rows.append([fmt.format(s[key]) if key in s else "" for _, key, fmt in _COLUMNS])
+    widths = [max(len(r[i]) for r in rows) for i in range(len(_COLUMNS))]
+    lines = [
+        "  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths, strict=True))) for r in rows
+    ]
+    lines.insert(1, "-" * len(lines[0]))
+    for sk in report.get("skipped", []):
+        lines.append(f"skipped {sk['source']}: {sk['error']}")
+    t = report.get("timing")
+    if t:
+        lines.append(
+            f"{t['frames']} frames on {report.get('device')}: {t['frames_per_s']:.0f} frames/s "
+            f"(IK {t['ik_s']:.2f} s, total {t['total_s']:.2f} s, compile excluded)"
+        )
+    return "\n".join(lines)
