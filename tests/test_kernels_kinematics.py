@@ -5,6 +5,7 @@ import mujoco_warp as mjw
 import numpy as np
 import pytest
 import warp as wp
+from np_oracles import quat_to_matrix
 
 from warploco.kernels import kinematics
 from warploco.robot import END_EFFECTOR_SITES, H1, ROOT_BODY, SpecOptions, build_spec, standing_qpos
@@ -13,16 +14,7 @@ A = H1.num_joints
 NQ, NV = 7 + A, 6 + A
 
 
-def _np_mat(q):
-    w, x, y, z = q.T
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        axis=1,
-    )
+_np_mat = quat_to_matrix
 
 
 def _wrap(a):

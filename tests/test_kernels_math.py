@@ -2,6 +2,7 @@
 
 import numpy as np
 import warp as wp
+from np_oracles import quat_to_matrix
 
 from warploco.kernels import math as km
 
@@ -20,16 +21,7 @@ def _np_quat_mul(a, b):
     )
 
 
-def _np_mat(q):
-    w, x, y, z = q.T
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        axis=1,
-    )
+_np_mat = quat_to_matrix
 
 
 @wp.kernel

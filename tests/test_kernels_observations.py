@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import warp as wp
+from np_oracles import quat_to_matrix
 
 from warploco.envs.config import ObservationCfg
 from warploco.kernels import observations as ko
@@ -10,16 +11,7 @@ from warploco.kernels import observations as ko
 A, E, NQ, NV = 19, 4, 26, 25
 
 
-def _np_mat(q):
-    w, x, y, z = q.T
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        axis=1,
-    )
+_np_mat = quat_to_matrix
 
 
 def _random_state(rng, n):
