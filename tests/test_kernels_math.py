@@ -2,24 +2,9 @@
 
 import numpy as np
 import warp as wp
-from np_oracles import quat_to_matrix
+from np_oracles import quat_mul, quat_to_matrix
 
 from warploco.kernels import math as km
-
-
-def _np_quat_mul(a, b):
-    w1, x1, y1, z1 = a.T
-    w2, x2, y2, z2 = b.T
-    return np.stack(
-        [
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-        ],
-        axis=1,
-    )
-
 
 _np_mat = quat_to_matrix
 
@@ -85,7 +70,7 @@ def test_math_funcs_match_numpy(cpu, rng):
     )
     got = {k: o.numpy() for k, o in outs.items()}
     R = _np_mat(ua)
-    np.testing.assert_allclose(got["mul"], _np_quat_mul(ua, ub), atol=2e-6)
+    np.testing.assert_allclose(got["mul"], quat_mul(ua, ub), atol=2e-6)
     np.testing.assert_allclose(got["rot"], np.einsum("nij,nj->ni", R, v), atol=1e-5)
     np.testing.assert_allclose(got["rotinv"], np.einsum("nji,nj->ni", R, v), atol=1e-5)
     ref_yaw = np.arctan2(R[:, 1, 0], R[:, 0, 0])

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import warp as wp
+from np_oracles import quat_mul
 
 from warploco.envs.config import ResetCfg
 from warploco.kernels import resets as kr
@@ -97,20 +98,6 @@ def _run(cpu, params, mask, state, *, seed=7, refs=None, rng_state=None, repeats
 
 def _bits(x):
     return np.ascontiguousarray(x).view(np.uint32)
-
-
-def _quat_mul(a, b):
-    w1, x1, y1, z1 = np.moveaxis(a, -1, 0)
-    w2, x2, y2, z2 = np.moveaxis(b, -1, 0)
-    return np.stack(
-        [
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-        ],
-        axis=-1,
-    )
 
 
 def _noise_params(*, num_ref=0, **kw):
@@ -223,7 +210,7 @@ def test_reference_state_init_matches_numpy(cpu, rng, random_yaw):
     np.testing.assert_array_equal(v[:, 3:], ref_qvel[k, 3:])  # body angular and joint velocities unchanged
     # new orientation = yaw rotation * reference orientation
     rq_conj = rq[:, 3:7] * np.array([1, -1, -1, -1])
-    turn = _quat_mul(q[:, 3:7].astype(np.float64), rq_conj)
+    turn = quat_mul(q[:, 3:7].astype(np.float64), rq_conj)
     turn *= np.sign(turn[:, :1])
     np.testing.assert_allclose(turn[:, 1:3], 0.0, atol=2e-6)
     yaw = 2.0 * np.arctan2(turn[:, 3], turn[:, 0])
