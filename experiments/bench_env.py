@@ -24,11 +24,7 @@ def main() -> None:
     p.add_argument("--out", type=Path, default=None)
     a = p.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
-    from warploco.warp_setup import resolve_device
-
-    device = resolve_device(a.device)
-    sizes = a.num_envs or ([4096, 8192, 16384] if device.startswith("cuda") else [16, 64, 256])
-    bench.run(sizes, device, a.out, reps=a.reps, blocks=a.blocks)
+    bench.run(a.num_envs, a.device, a.out, reps=a.reps, blocks=a.blocks)
 
 
 if __name__ == "__main__":

@@ -99,7 +99,7 @@ def main() -> None:
     name = bench.device_name(device)
     log.info("device %s: %s", device, name)
     result: dict = {"device": device, "device_name": name, "torch": torch.__version__}
-    sizes = [16, 32] if a.quick else [4096, 8192, 16384]
+    sizes = [16, 32] if a.quick else bench.DEFAULT_SIZES["cuda"]
 
     def stage(key, fn):
         t0 = time.perf_counter()

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from warploco import rotations as rot
 from warploco.imitation import amass
-from warploco.imitation import rotations as rot
 from warploco.imitation.amass import ClipError, load_clip, load_clips, select_clips
 from warploco.imitation.smpl import motion_from_clip
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from warploco import robot
-from warploco.imitation import rotations as rot
+from warploco import rotations as rot
 from warploco.imitation.motion_lib import FORMAT_VERSION, MotionLibrary
 
 FPS = 50.0

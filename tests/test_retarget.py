@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from warploco import robot
+from warploco import rotations as rot
 from warploco.imitation import amass, quality, retarget, smpl, synthetic
-from warploco.imitation import rotations as rot
 from warploco.kernels import fk
 
 

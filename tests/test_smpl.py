@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from warploco.imitation import rotations as rot
+from warploco import rotations as rot
 from warploco.imitation import smpl
 from warploco.imitation.amass import AmassClip
 from warploco.imitation.smpl import (

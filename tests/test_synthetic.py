@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from warploco.imitation import rotations as rot
+from warploco import rotations as rot
 from warploco.imitation import synthetic
 from warploco.imitation.amass import load_clip
 from warploco.imitation.quality import source_foot_skate

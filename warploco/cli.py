@@ -98,11 +98,8 @@ def retarget(
         body_model: SMPL-H / SMPL-X body-model .npz (J_regressor, v_template, shapedirs) for each
             clip's exact skeleton (default: the neutral mean-shape skeleton).
     """
-    import json
-
     from warploco.imitation import amass, quality
     from warploco.imitation import retarget as _retarget
-    from warploco.robot import write_text_atomic
 
     out = Path(out)
     if out.suffix != ".npz":
@@ -120,11 +117,8 @@ def retarget(
     if result.library is None:
         log.error("no clip could be retargeted; nothing written")
         sys.exit(1)
-    report = json.dumps(result.report, indent=2)
-    result.library.save(out)
-    write_text_atomic(out.with_suffix(".report.json"), report + "\n")
-    log.info("wrote %s (%d clips, %d frames) and %s", out, result.library.num_clips, result.library.num_frames,
-             out.with_suffix(".report.json"))  # fmt: skip
+    report = result.save(out)
+    log.info("wrote %s (%d clips, %d frames) and %s", out, result.library.num_clips, result.library.num_frames, report)
 
 
 def bench(
@@ -144,11 +138,8 @@ def bench(
         out: JSON file for the full results.
     """
     from warploco.envs import bench as _bench
-    from warploco.warp_setup import resolve_device
 
-    device = resolve_device(device)
-    sizes = num_envs or ([4096, 8192, 16384] if device.startswith("cuda") else [16, 64, 256])
-    _bench.run(sizes, device, out, reps=reps, blocks=blocks)
+    _bench.run(num_envs, device, out, reps=reps, blocks=blocks)
 
 
 def _commands() -> dict:

@@ -48,11 +48,8 @@ def run(*, device: str | None, out: Path, num_envs: int = 16, steps: int = 100, 
 
     paths = amass.select_clips(root, ["Synthetic/*_poses.npz"])
     result = retarget.retarget_files(paths, amass_root=root, device=device)
-    if result.library is None:
-        raise RuntimeError("retargeting produced no clip")
     lib_path = out / "motion_lib.npz"
-    result.library.save(lib_path)
-    write_text_atomic(lib_path.with_suffix(".report.json"), json.dumps(result.report, indent=2) + "\n")
+    result.save(lib_path)
     print(quality.format_table(result.report))
     log.info(
         "[3/4] motion library %s: %d clips, %d frames", lib_path, result.library.num_clips, result.library.num_frames

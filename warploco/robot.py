@@ -618,6 +618,26 @@ def build_spec(desc: RobotDescription = H1, options: SpecOptions = SpecOptions()
     # (2&1)|(1&1) = 1 with the floor.
     contype, conaffinity = (1, 1) if options.self_collisions else (2, 1)
 
+    _add_robot(spec, desc, root_z=root_z, contype=contype, conaffinity=conaffinity)
+
+    for a, b in (*desc.contact_excludes, *options.extra_excludes):
+        spec.add_exclude(bodyname1=a, bodyname2=b)
+    for j in desc.joints:
+        act = spec.add_actuator(name=j.name, target=j.name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        act.set_to_motor()
+        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        act.ctrlrange = [-j.torque_limit, j.torque_limit]
+    spec.add_key(name="stand", qpos=standing_qpos(desc).tolist())
+
+    if options.scene:
+        _add_scene(spec)
+    return spec
+
+
+def _add_robot(spec, desc: RobotDescription, *, root_z: float, contype: int, conaffinity: int) -> None:
+    """Add the bodies, joints, geoms and sites of ``desc`` to ``spec``, the root at height ``root_z`` [m]."""
+    import mujoco
+
     handles = {}
     for body in desc.bodies:
         parent = spec.worldbody if body.parent is None else handles[body.parent]
@@ -660,22 +680,8 @@ def build_spec(desc: RobotDescription = H1, options: SpecOptions = SpecOptions()
                 kw["pos"], kw["quat"] = list(g.pos), list(g.quat)
             b.add_geom(name=g.name or f"{body.name}_geom{k}", **kw)
         for s in body.sites:
-            b.add_site(
-                name=s.name, pos=list(s.pos), size=[0.01, 0.005, 0.005], group=4
-            )  # unused sizes: MuJoCo defaults
-
-    for a, b in (*desc.contact_excludes, *options.extra_excludes):
-        spec.add_exclude(bodyname1=a, bodyname2=b)
-    for j in desc.joints:
-        act = spec.add_actuator(name=j.name, target=j.name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
-        act.set_to_motor()
-        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
-        act.ctrlrange = [-j.torque_limit, j.torque_limit]
-    spec.add_key(name="stand", qpos=standing_qpos(desc).tolist())
-
-    if options.scene:
-        _add_scene(spec)
-    return spec
+            # sphere site: radius 0.01 m; the unused sizes are MuJoCo's defaults
+            b.add_site(name=s.name, pos=list(s.pos), size=[0.01, 0.005, 0.005], group=4)
 
 
 def _add_scene(spec) -> None:
@@ -734,7 +740,10 @@ def standing_height(desc: RobotDescription = H1) -> float:
     """Root height [m] at which the lowest geom point touches z = 0 in the default pose."""
     import mujoco
 
-    m = _bare_spec(desc).compile()
+    spec = mujoco.MjSpec()
+    spec.compiler.degree = False
+    _add_robot(spec, desc, root_z=0.0, contype=1, conaffinity=1)
+    m = spec.compile()
     d = mujoco.MjData(m)
     d.qpos[:] = 0.0
     d.qpos[3] = 1.0
@@ -745,61 +754,41 @@ def standing_height(desc: RobotDescription = H1) -> float:
     return math.ceil(-float(lowest_geom_point(m, d)) * 1e5) / 1e5
 
 
-def _bare_spec(desc: RobotDescription):
-    """Kinematics-only spec (root at the origin) used to find the standing height."""
+def geom_lowest_z(geom_type: np.ndarray, size: np.ndarray, center_z: np.ndarray, axis_z: np.ndarray) -> np.ndarray:
+    """Lowest world z [m] of sphere, capsule, cylinder and box primitives (MuJoCo conventions).
+
+    Args:
+        geom_type: (G,) ``mujoco.mjtGeom`` values.
+        size: (G, 3) MuJoCo geom sizes [m].
+        center_z: (..., G) world z of the geom centres [m].
+        axis_z: (..., G, 3) world z component of each local axis (row 2 of the geom's rotation).
+
+    Returns: (..., G). Raises ``ValueError`` for any other primitive type.
+    """
     import mujoco
 
-    spec = mujoco.MjSpec()
-    spec.compiler.degree = False
-    handles = {}
-    for body in desc.bodies:
-        parent = spec.worldbody if body.parent is None else handles[body.parent]
-        pos = [0.0, 0.0, 0.0] if body.parent is None else list(body.pos)
-        b = parent.add_body(name=body.name, pos=pos, quat=list(_normalized(body.quat)))
-        handles[body.name] = b
-        b.explicitinertial = True
-        b.mass = body.inertial.mass
-        b.inertia = list(body.inertial.diaginertia)
-        if body.joint is None:
-            b.add_freejoint()
-        else:
-            b.add_joint(type=mujoco.mjtJoint.mjJNT_HINGE, axis=list(body.joint.axis))
-        for g in body.geoms:
-            pos, quat, size = g.frame()
-            b.add_geom(
-                type=getattr(mujoco.mjtGeom, "mjGEOM_" + g.type.name),
-                pos=list(pos),
-                quat=list(quat),
-                size=list(size) + [0.0] * (3 - len(size)),
-            )
-    return spec
+    t, s = np.asarray(geom_type), np.asarray(size)
+    is_ = {k: t == getattr(mujoco.mjtGeom, f"mjGEOM_{k}") for k in ("SPHERE", "CAPSULE", "CYLINDER", "BOX")}
+    if not np.logical_or.reduce(list(is_.values())).all():
+        raise ValueError(
+            f"lowest point: unsupported geom types {sorted(set(t.tolist()))}; expected sphere/capsule/cylinder/box"
+        )
+    cz = np.abs(axis_z[..., 2])
+    drop = np.where(is_["SPHERE"], s[:, 0], 0.0)
+    drop = drop + np.where(is_["CAPSULE"], s[:, 1] * cz + s[:, 0], 0.0)
+    drop = drop + np.where(is_["CYLINDER"], s[:, 1] * cz + s[:, 0] * np.sqrt(np.maximum(0.0, 1.0 - cz**2)), 0.0)
+    drop = drop + np.where(is_["BOX"], (np.abs(axis_z) * s).sum(-1), 0.0)
+    return center_z - drop
 
 
 def lowest_geom_point(m, d, geom_ids=None) -> float:
     """Lowest world z [m] of the given (default: all non-plane) geoms after kinematics."""
     import mujoco
 
-    ids = range(m.ngeom) if geom_ids is None else geom_ids
-    low = math.inf
-    for g in ids:
-        t = m.geom_type[g]
-        if t == mujoco.mjtGeom.mjGEOM_PLANE:
-            continue
-        c = d.geom_xpos[g]
-        rz = d.geom_xmat[g].reshape(3, 3)[2]  # world z of each local axis
-        size = m.geom_size[g]
-        if t == mujoco.mjtGeom.mjGEOM_SPHERE:
-            z = c[2] - size[0]
-        elif t == mujoco.mjtGeom.mjGEOM_CAPSULE:
-            z = c[2] - size[1] * abs(rz[2]) - size[0]
-        elif t == mujoco.mjtGeom.mjGEOM_CYLINDER:
-            z = c[2] - size[1] * abs(rz[2]) - size[0] * math.sqrt(max(0.0, 1.0 - rz[2] ** 2))
-        elif t == mujoco.mjtGeom.mjGEOM_BOX:
-            z = c[2] - float(np.abs(rz) @ size[:3])
-        else:
-            raise ValueError(f"geom {g}: unsupported type {t} for the lowest-point computation")
-        low = min(low, z)
-    return low
+    ids = np.arange(m.ngeom) if geom_ids is None else np.asarray(list(geom_ids), dtype=np.int64)
+    ids = ids[m.geom_type[ids] != mujoco.mjtGeom.mjGEOM_PLANE]
+    axis_z = d.geom_xmat[ids].reshape(-1, 3, 3)[:, 2, :]
+    return float(geom_lowest_z(m.geom_type[ids], m.geom_size[ids], d.geom_xpos[ids, 2], axis_z).min())
 
 
 def compile_model(desc: RobotDescription = H1, options: SpecOptions = SpecOptions()):

@@ -35,6 +35,7 @@ import os
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from warploco import rotations as rot
 from warploco.robot import (
     H1,
     Geom,
@@ -61,33 +62,11 @@ _RESERVED = ("materials", "joints")  # prims under the robot prim besides the bo
 
 
 # --------------------------------------------------------------------------------------------
-# Pure-Python rigid transforms (float64, deterministic; quaternions (w, x, y, z))
+# Rigid transforms (float64; quaternions (w, x, y, z); products from warploco.rotations)
 
 
-def quat_mul(a: Quat, b: Quat) -> Quat:
-    """Hamilton product ``a * b``."""
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    )
-
-
-def quat_rotate(q: Quat, v: Vec3) -> Vec3:
-    """Rotate ``v`` by the unit quaternion ``q``."""
-    w, x, y, z = q
-    # t = 2 (q_vec x v); v' = v + w t + q_vec x t
-    tx = 2.0 * (y * v[2] - z * v[1])
-    ty = 2.0 * (z * v[0] - x * v[2])
-    tz = 2.0 * (x * v[1] - y * v[0])
-    return (
-        v[0] + w * tx + (y * tz - z * ty),
-        v[1] + w * ty + (z * tx - x * tz),
-        v[2] + w * tz + (x * ty - y * tx),
-    )
+def _tuple(x) -> tuple[float, ...]:
+    return tuple(float(v) for v in x)
 
 
 def _quat_x_to(axis: Vec3) -> Quat:
@@ -119,8 +98,8 @@ def body_world_poses(desc: RobotDescription = H1, *, standing: bool = True) -> d
             poses[body.name] = (root_position(desc, standing=standing), q_local)
             continue
         pp, pq = poses[body.parent]
-        r = quat_rotate(pq, body.pos)
-        poses[body.name] = ((pp[0] + r[0], pp[1] + r[1], pp[2] + r[2]), _normalized(quat_mul(pq, q_local)))
+        r = rot.quat_rotate(pq, body.pos)
+        poses[body.name] = ((pp[0] + r[0], pp[1] + r[1], pp[2] + r[2]), _normalized(_tuple(rot.quat_mul(pq, q_local))))
     return poses
 
 
@@ -225,7 +204,7 @@ def _add_joint(pxr, stage, desc: RobotDescription, body, joints_path: str, root_
     joint.CreateBody0Rel().SetTargets([Sdf.Path(f"{root_path}/{body.parent}")])
     joint.CreateBody1Rel().SetTargets([Sdf.Path(f"{root_path}/{body.name}")])
     joint.CreateLocalPos0Attr(Gf.Vec3f(*body.pos))
-    joint.CreateLocalRot0Attr(_quatf(Gf, quat_mul(_normalized(body.quat), frame_rot)))
+    joint.CreateLocalRot0Attr(_quatf(Gf, _tuple(rot.quat_mul(_normalized(body.quat), frame_rot))))
     joint.CreateLocalPos1Attr(Gf.Vec3f(0.0, 0.0, 0.0))
     joint.CreateLocalRot1Attr(_quatf(Gf, frame_rot))
     joint.CreateLowerLimitAttr(math.degrees(j.range[0]))

@@ -208,7 +208,7 @@ class H1GoalEnv:
         # Motion library: prior frames, hand goals, reference states
         self.motion_lib = motion_lib
         if motion_lib is not None:
-            hand = np.asarray(motion_lib.hand_targets(), np.float32).reshape(-1, 2, 3)
+            hand = motion_lib.hand_targets()
             ref_qpos, ref_qvel = motion_lib.qpos_qvel(np.arange(motion_lib.num_frames))
             if tuple(motion_lib.body_names) != robot_mod.END_EFFECTOR_SITES:
                 raise ValueError(
@@ -286,7 +286,16 @@ class H1GoalEnv:
             mjw.kinematics(m, d)
             mjw.com_pos(m, d)
             mjw.com_vel(m, d)
-        self._derived_state(self.ee_vel_w)
+        k_kin.base_state(
+            d.qpos,
+            d.qvel,
+            self.base_lin_vel_h,
+            self.base_ang_vel_b,
+            self.yaw_rate,
+            self.projected_gravity,
+            self.heading,
+        )
+        self._end_effectors(self.ee_vel_w)
         k_term.check_terminations(
             self.term_params,
             d.qpos,
@@ -319,17 +328,8 @@ class H1GoalEnv:
         wp.copy(self.last_action, self.action)
         self._reset_envs(self.reset_buf)
 
-    def _derived_state(self, ee_vel_out) -> None:
+    def _end_effectors(self, ee_vel_out) -> None:
         d = self.data
-        k_kin.base_state(
-            d.qpos,
-            d.qvel,
-            self.base_lin_vel_h,
-            self.base_ang_vel_b,
-            self.yaw_rate,
-            self.projected_gravity,
-            self.heading,
-        )
         k_kin.end_effectors(
             d.qpos,
             d.site_xpos,
@@ -372,9 +372,11 @@ class H1GoalEnv:
         k_cmd.update_commands(
             self.command_params, self.hand_targets, mask, self.rng_state, self.command_timer, self.command
         )
-        # Reset envs have new positions: recompute kinematics before the observations read them.
+        # Reset envs have new positions: recompute kinematics before the observations read the end
+        # effectors (the observation kernel derives the base terms from qpos/qvel itself). cvel is
+        # stale for reset envs, so the velocities go to a scratch buffer.
         mjw.kinematics(self.model, d)
-        self._derived_state(self._ee_vel_scratch)
+        self._end_effectors(self._ee_vel_scratch)
         k_obs.compute_observations(
             self.obs_params,
             d.qpos,

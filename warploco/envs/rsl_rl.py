@@ -60,8 +60,8 @@ class RslRlVecEnv(VecEnv):
 
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
         """One policy step. Returns (obs, rewards (num_envs,), dones (num_envs,) long, extras)."""
-        _, reward, terminated, time_out = self.env.step(actions)
-        dones = (terminated | time_out).to(torch.long)
+        _, reward, _, time_out = self.env.step(actions)
+        dones = self.env.reset_t.to(torch.long)  # terminated | time_out, set by the step
         extras: dict = {"time_outs": time_out.clone()}
         self._steps += 1
         if self._steps % self.log_interval == 0:

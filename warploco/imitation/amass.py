@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from warploco.imitation import rotations as rot
+from warploco import rotations as rot
 
 log = logging.getLogger(__name__)
 

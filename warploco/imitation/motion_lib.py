@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from warploco.imitation import rotations as rot
+from warploco import rotations as rot
 
 FORMAT_VERSION = 1
 """Version of the file layout written by :meth:`MotionLibrary.save`."""

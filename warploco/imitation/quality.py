@@ -56,7 +56,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from warploco import robot
-from warploco.imitation import rotations as rot
+from warploco import rotations as rot
 from warploco.imitation.smpl import JOINT_INDEX, HumanMotion
 
 STANCE_HEIGHT = 0.03
@@ -175,23 +175,13 @@ class RobotGeoms:
         self.body = np.array([model.body_index(n) for n in names])
         self.pos, self.quat = m.geom_pos[ids].copy(), m.geom_quat[ids].copy()
         self.type, self.size = m.geom_type[ids].copy(), m.geom_size[ids].copy()
-        self.kinds = {
-            k: self.type == getattr(mujoco.mjtGeom, f"mjGEOM_{k}") for k in ("SPHERE", "CAPSULE", "CYLINDER", "BOX")
-        }
-        if sum(v.sum() for v in self.kinds.values()) != len(ids):
-            raise ValueError("lowest point: unsupported geom type in the robot model")
 
     def lowest(self, xpos: np.ndarray, xquat: np.ndarray) -> np.ndarray:
         """Lowest world z [m] over all geoms per frame. xpos (T, nbody, 3), xquat (T, nbody, 4) -> (T,)."""
         bq = xquat[:, self.body]
         cz = (xpos[:, self.body] + rot.quat_rotate(bq, self.pos))[..., 2]
         rz = rot.quat_to_matrix(rot.quat_mul(bq, self.quat))[..., 2, :]  # world z of each local axis
-        s, kd = self.size, self.kinds
-        drop = np.where(kd["SPHERE"], s[:, 0], 0.0)
-        drop = drop + np.where(kd["CAPSULE"], s[:, 1] * np.abs(rz[..., 2]) + s[:, 0], 0.0)
-        cyl = s[:, 1] * np.abs(rz[..., 2]) + s[:, 0] * np.sqrt(np.maximum(0.0, 1.0 - rz[..., 2] ** 2))
-        drop = drop + np.where(kd["CYLINDER"], cyl, 0.0) + np.where(kd["BOX"], (np.abs(rz) * s).sum(-1), 0.0)
-        return (cz - drop).min(axis=1)
+        return robot.geom_lowest_z(self.type, self.size, cz, rz).min(axis=1)
 
 
 # --------------------------------------------------------------------------------------------

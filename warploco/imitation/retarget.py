@@ -42,8 +42,8 @@ from typing import NamedTuple
 import numpy as np
 
 from warploco import robot
+from warploco import rotations as rot
 from warploco.imitation import quality
-from warploco.imitation import rotations as rot
 from warploco.imitation.motion_lib import MotionLibrary
 from warploco.imitation.smpl import JOINT_INDEX, SMPL_TO_ROBOT, HumanMotion, Skeleton, rest_pose_positions
 
@@ -139,6 +139,21 @@ class RetargetResult:
 
     library: MotionLibrary | None
     report: dict = field(default_factory=dict)
+
+    def save(self, path: str | Path) -> Path:
+        """Write the library to ``path`` (.npz) and the report next to it (``<stem>.report.json``),
+        each atomically; returns the report's path. Raises ``ValueError`` if no clip survived."""
+        import json
+
+        from warploco.robot import write_text_atomic
+
+        path = Path(path)
+        if self.library is None:
+            raise ValueError(f"{path}: no clip could be retargeted; nothing written")
+        self.library.save(path)
+        report = path.with_suffix(".report.json")
+        write_text_atomic(report, json.dumps(self.report, indent=2) + "\n")
+        return report
 
 
 # --------------------------------------------------------------------------------------------

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from warploco.imitation import rotations as rot
+from warploco import rotations as rot
 
 NUM_JOINTS = 22
 """Body joints used: pelvis + 21 (the SMPL-H hands and SMPL-X face joints are ignored)."""

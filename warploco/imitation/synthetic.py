@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from warploco.imitation import rotations as rot
+from warploco import rotations as rot
 from warploco.imitation.smpl import (
     JOINT_INDEX as J,
 )
