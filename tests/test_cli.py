@@ -26,9 +26,11 @@ def test_bench_writes_a_table_and_json(tmp_path, capsys):
     assert rows[0]["num_envs"] == 4 and rows[0]["env_steps_per_s"] > 0 and rows[0]["physics_steps_per_s"] > 0
 
 
-def test_bench_rejects_bad_sizes(tmp_path):
-    with pytest.raises(ValueError, match="num_envs"):
+def test_bench_rejects_bad_sizes(tmp_path, caplog):
+    with pytest.raises(SystemExit) as e:
         main(["bench", "--device", "cpu", "--num-envs", "0"])
+    assert e.value.code == 2
+    assert "num_envs" in caplog.text
 
 
 def test_demo_runs_the_pipeline(tmp_path, capsys):

@@ -143,13 +143,39 @@ def bench(
 
 
 def _commands() -> dict:
-    return {"assets": assets, "synth": synth, "retarget": retarget, "bench": bench, "demo": demo}
+    """Every subcommand: the ones above plus those of the stage modules (``cli_*.py``), which each
+    own a ``COMMANDS`` dict so that stages add commands without touching this file."""
+    from warploco import cli_export, cli_imitation, cli_rl
+
+    cmds = {"assets": assets, "synth": synth, "retarget": retarget, "bench": bench, "demo": demo}
+    for mod in (cli_imitation, cli_rl, cli_export):
+        for name, fn in mod.COMMANDS.items():
+            if name in cmds:
+                raise RuntimeError(f"duplicate warploco subcommand {name!r} in {mod.__name__}")
+            cmds[name] = fn
+    return cmds
+
+
+USER_ERRORS = (ValueError, FileNotFoundError, FileExistsError, NotADirectoryError, IsADirectoryError, PermissionError)
+"""Exceptions that mean bad input (a file, a field, an argument): reported in one line, exit 2."""
 
 
 def main(argv: Annotated[list[str] | None, tyro.conf.Suppress] = None) -> None:
-    """Entry point of the `warploco` console script."""
+    """Entry point of the `warploco` console script.
+
+    A user error (:data:`USER_ERRORS`) is printed as one line without a traceback and exits 2
+    (set ``WARPLOCO_DEBUG=1`` for the traceback).
+    """
+    import os
+
     _setup_logging()
-    tyro.extras.subcommand_cli_from_dict(_commands(), prog="warploco", args=argv, description=__doc__)
+    try:
+        tyro.extras.subcommand_cli_from_dict(_commands(), prog="warploco", args=argv, description=__doc__)
+    except USER_ERRORS as exc:
+        if os.environ.get("WARPLOCO_DEBUG"):
+            raise
+        log.error("%s", exc)
+        sys.exit(2)
 
 
 if __name__ == "__main__":

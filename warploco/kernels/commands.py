@@ -28,8 +28,8 @@ import warp as wp
 
 from warploco.kernels._validate import check_array as _check
 
-if TYPE_CHECKING:  # no runtime import: envs/ imports the kernels
-    from warploco.envs.config import CommandCfg
+if TYPE_CHECKING:
+    from warploco.config import CommandCfg
 
 wp.set_module_options({"enable_backward": False})
 

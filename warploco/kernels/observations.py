@@ -33,8 +33,8 @@ from warploco.kernels import math as km
 from warploco.kernels._validate import check_array as _check
 from warploco.robot import END_EFFECTOR_SITES, NUM_JOINTS
 
-if TYPE_CHECKING:  # no runtime import: envs/ imports the kernels
-    from warploco.envs.config import ObservationCfg
+if TYPE_CHECKING:
+    from warploco.config import ObservationCfg
 
 wp.set_module_options({"enable_backward": False})
 

@@ -28,8 +28,8 @@ import warp as wp
 from warploco.kernels._validate import check_array as _check
 from warploco.robot import END_EFFECTOR_SITES, NUM_JOINTS
 
-if TYPE_CHECKING:  # no runtime import: envs/ imports the kernels
-    from warploco.envs.config import PriorCfg
+if TYPE_CHECKING:
+    from warploco.config import PriorCfg
 
 # max_unroll: the loops over the 31 features unroll, so feature vectors stay in registers.
 _MODULE_OPTIONS = {"enable_backward": False, "max_unroll": 32}

@@ -24,7 +24,7 @@ from warploco.kernels import math as km
 from warploco.kernels._validate import check_array
 
 if TYPE_CHECKING:
-    from warploco.envs.config import ResetCfg
+    from warploco.config import ResetCfg
 
 wp.set_module_options({"enable_backward": False})
 

@@ -26,8 +26,8 @@ import warp as wp
 from warploco.kernels._validate import check_array as _check
 from warploco.robot import END_EFFECTOR_SITES, NUM_JOINTS
 
-if TYPE_CHECKING:  # no runtime import: envs/ imports the kernels
-    from warploco.envs.config import RewardCfg
+if TYPE_CHECKING:
+    from warploco.config import RewardCfg
 
 wp.set_module_options({"enable_backward": False})
 
@@ -76,7 +76,7 @@ def reward_params(cfg: RewardCfg, policy_dt: float) -> RewardParams:
     Raises ``ValueError`` for a negative weight, a non-positive exp width, an exp kind on the action
     terms, or a non-positive ``policy_dt``.
     """
-    from warploco.envs.config import RewardKind
+    from warploco.config import RewardKind
 
     if not policy_dt > 0.0:
         raise ValueError(f"policy_dt must be > 0 s, got {policy_dt}")

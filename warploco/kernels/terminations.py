@@ -20,7 +20,7 @@ from warploco.kernels import math as km
 from warploco.kernels._validate import check_array
 
 if TYPE_CHECKING:
-    from warploco.envs.config import TerminationCfg
+    from warploco.config import TerminationCfg
 
 wp.set_module_options({"enable_backward": False})
 

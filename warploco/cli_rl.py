@@ -1,0 +1,6 @@
+"""`warploco` RL-stage subcommands (train, eval, ...). Each is a typed function; tyro builds its parser."""
+
+from __future__ import annotations
+
+COMMANDS: dict = {}
+"""Subcommand name -> function, merged into ``warploco.cli``."""

@@ -1,0 +1,337 @@
+"""Typed configuration of the H1 goal-following environment (``EnvCfg`` and its parts).
+
+It sits below both ``warploco.kernels`` (whose launchers take these types) and ``warploco.envs``.
+
+Plain ``@dataclass(kw_only=True)`` trees with a docstring under each field. ``from_dict``
+builds a config from nested dicts (JSON/YAML/CLI overrides) and rejects unknown keys with a
+``ValueError`` that names the key. Units are SI; angles in radians.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import types
+import typing
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+
+__all__ = [
+    "RewardKind",
+    "SimCfg",
+    "ControlCfg",
+    "CommandCfg",
+    "ObservationCfg",
+    "RewardTermCfg",
+    "RewardCfg",
+    "PriorCfg",
+    "TerminationCfg",
+    "ResetCfg",
+    "EnvCfg",
+    "from_dict",
+    "to_dict",
+]
+
+
+class RewardKind(enum.Enum):
+    """How a tracking error e >= 0 becomes a reward term."""
+
+    L2 = "l2"
+    """``-weight * e`` (e is the squared error): eq. 4 as written."""
+    EXP = "exp"
+    """``weight * exp(-e / sigma^2)`` (DeepMimic style)."""
+
+
+@dataclass(kw_only=True)
+class SimCfg:
+    """Physics settings applied to the MuJoCo model before it goes to MuJoCo Warp."""
+
+    dt: float = 0.005
+    """Physics step [s]."""
+    decimation: int = 4
+    """Physics steps per policy step (policy at 1 / (dt * decimation) Hz)."""
+    solver_iterations: int = 10
+    """Most constraint-solver (Newton) iterations; the solver stops early once converged."""
+    ls_iterations: int = 20
+    """Most line-search iterations of the constraint solver."""
+    self_collisions: bool = False
+    """Robot geoms collide with each other (robot-floor contacts are always on)."""
+    nconmax: int = 24
+    """Contacts allocated per world."""
+    njmax: int = 80
+    """Constraint rows allocated per world (contacts x 4 for pyramidal cones, + joint limits)."""
+    refresh_kinematics: bool = True
+    """Recompute positions and velocities (``kinematics``, ``com_pos``, ``com_vel``) after the
+    substeps so that end effectors and velocities belong to the final state, not the state one
+    substep earlier (MuJoCo computes them before integrating)."""
+
+
+@dataclass(kw_only=True)
+class ControlCfg:
+    """Action -> PD target -> torque (DESIGN.md: Action)."""
+
+    action_scale: float = 0.25
+    """q* = q_default + action_scale * a [rad per unit action]."""
+    action_clip: float = 10.0
+    """Actions are clipped to [-action_clip, action_clip] before use."""
+    nonfinite_action: str = "zero"
+    """What a NaN/Inf action entry becomes: ``"zero"`` (replaced by 0 and counted in the logs) or
+    ``"error"`` (``step`` raises ``ValueError``; costs a device-to-host sync per step)."""
+
+
+@dataclass(kw_only=True)
+class CommandCfg:
+    """Goal sampling, eq. 2: g = (vx*, vy*, yaw_rate*, p_L*, p_R*)."""
+
+    resample_interval: tuple[float, float] = (1.0, 2.0)
+    """Each env draws its next goal after an interval uniform in this range [s]."""
+    lin_vel_x: tuple[float, float] = (-0.5, 1.0)
+    """Forward velocity goal range, heading frame [m/s]."""
+    lin_vel_y: tuple[float, float] = (-0.4, 0.4)
+    """Lateral velocity goal range, heading frame [m/s]."""
+    yaw_rate: tuple[float, float] = (-0.8, 0.8)
+    """Turning rate goal range [rad/s]."""
+    standing_prob: float = 0.1
+    """Probability that a new goal has zero velocity and yaw rate."""
+    num_hand_targets: int = 4096
+    """Size of the default reachable set of hand targets (used when no motion library gives one)."""
+    hand_target_seed: int = 12345
+    """Seed of the default reachable set."""
+
+
+@dataclass(kw_only=True)
+class ObservationCfg:
+    """Observation layout of DESIGN.md; scales multiply each group."""
+
+    ang_vel_scale: float = 0.25
+    joint_pos_scale: float = 1.0
+    joint_vel_scale: float = 0.05
+    lin_vel_scale: float = 2.0
+    """Critic: base linear velocity."""
+    command_scale: tuple[float, float, float, float] = (2.0, 2.0, 0.25, 1.0)
+    """Scales of (vx*, vy*, yaw_rate*, hand targets)."""
+    clip: float = 100.0
+    """Observations are clipped to [-clip, clip]."""
+
+
+@dataclass(kw_only=True)
+class RewardTermCfg:
+    """One term of eq. 4."""
+
+    weight: float
+    """lambda of the term (>= 0; the sign comes from the term's kind)."""
+    kind: RewardKind = RewardKind.L2
+    sigma: float = 0.25
+    """Width of the exp kernel (``kind == EXP``), in the error's units."""
+
+
+@dataclass(kw_only=True)
+class RewardCfg:
+    """Eq. 4: r = -lv|v - v*|^2 - lh|p_h - p_h*|^2 - ls|a|^2 + lprior phi(s, s_ref) (+ options).
+
+    Every term is multiplied by the policy step (dt * decimation) so that weights are per second.
+    """
+
+    lin_vel: RewardTermCfg = field(default_factory=lambda: RewardTermCfg(weight=1.0, kind=RewardKind.EXP, sigma=0.5))
+    """Planar root velocity tracking, heading frame: e = |v_xy - v*_xy|^2."""
+    yaw_rate: RewardTermCfg = field(default_factory=lambda: RewardTermCfg(weight=0.5, kind=RewardKind.EXP, sigma=0.5))
+    """Turning-rate tracking: e = (yaw_rate - yaw_rate*)^2."""
+    hand_pos: RewardTermCfg = field(default_factory=lambda: RewardTermCfg(weight=0.5, kind=RewardKind.EXP, sigma=0.2))
+    """Hand position tracking relative to the pelvis, heading frame: e = sum over hands |p - p*|^2."""
+    action: RewardTermCfg = field(default_factory=lambda: RewardTermCfg(weight=0.01))
+    """Action magnitude: e = |a|^2 (always L2)."""
+    action_rate: RewardTermCfg = field(default_factory=lambda: RewardTermCfg(weight=0.0))
+    """Optional smoothness: e = |a - a_prev|^2 (always L2)."""
+    prior: RewardTermCfg = field(default_factory=lambda: RewardTermCfg(weight=0.5))
+    """Motion prior: + weight * phi(s, s_ref) (phi in [0, 1], see ``PriorCfg``)."""
+    alive: float = 0.5
+    """Bonus per second alive."""
+    termination: float = 10.0
+    """Penalty (subtracted once) when an episode ends by a fall or a non-finite state, not a time-out."""
+
+
+@dataclass(kw_only=True)
+class PriorCfg:
+    """Motion prior phi(s, s_ref) = exp(-min_j d(s, s_ref_j) / sigma) over library frames."""
+
+    sigma: float = 1.0
+    """Scale of the distance [rad^2-equivalent]."""
+    joint_weight: float = 1.0
+    """Weight of the squared joint-angle distance (19 joints)."""
+    ee_weight: float = 0.0
+    """Weight of the squared end-effector position distance (heading frame, relative to the pelvis)."""
+    max_frames: int = 2048
+    """At most this many library frames (evenly subsampled) are compared with each state."""
+
+
+@dataclass(kw_only=True)
+class TerminationCfg:
+    """When an episode ends."""
+
+    min_base_height: float = 0.55
+    """Fall: pelvis below this height [m]."""
+    max_tilt: float = 1.0
+    """Fall: angle between the pelvis z axis and world z above this [rad]."""
+    episode_length_s: float = 20.0
+    """Time-out [s]."""
+
+
+@dataclass(kw_only=True)
+class ResetCfg:
+    """Initial states of new episodes."""
+
+    joint_pos_noise: float = 0.1
+    """Uniform noise added to the default joint angles [rad] (clipped to the joint range)."""
+    joint_vel_noise: float = 0.1
+    """Uniform joint velocity noise [rad/s]."""
+    root_vel_noise: float = 0.1
+    """Uniform root linear and angular velocity noise [m/s, rad/s]."""
+    random_yaw: bool = True
+    """Draw the initial heading uniformly in [-pi, pi)."""
+    reference_prob: float = 0.0
+    """Probability of starting from a motion-library state (reference-state initialisation) when a
+    library is given."""
+
+
+@dataclass(kw_only=True)
+class EnvCfg:
+    """The whole H1 goal-following environment."""
+
+    sim: SimCfg = field(default_factory=SimCfg)
+    control: ControlCfg = field(default_factory=ControlCfg)
+    commands: CommandCfg = field(default_factory=CommandCfg)
+    observations: ObservationCfg = field(default_factory=ObservationCfg)
+    rewards: RewardCfg = field(default_factory=RewardCfg)
+    prior: PriorCfg = field(default_factory=PriorCfg)
+    terminations: TerminationCfg = field(default_factory=TerminationCfg)
+    resets: ResetCfg = field(default_factory=ResetCfg)
+    seed: int = 0
+    """Seed of every random draw in the environment (bitwise repeatable on the CPU)."""
+
+    @property
+    def policy_dt(self) -> float:
+        """Seconds per policy step."""
+        return self.sim.dt * self.sim.decimation
+
+    @property
+    def max_episode_length(self) -> int:
+        """Policy steps per episode before a time-out."""
+        return int(round(self.terminations.episode_length_s / self.policy_dt))
+
+    def validate(self) -> None:
+        """Raise ``ValueError`` naming the first inconsistent field."""
+        s = self.sim
+        if not s.dt > 0:
+            raise ValueError(f"sim.dt must be > 0 s, got {s.dt}")
+        if s.decimation < 1:
+            raise ValueError(f"sim.decimation must be >= 1, got {s.decimation}")
+        for name in ("solver_iterations", "ls_iterations", "nconmax", "njmax"):
+            if getattr(s, name) < 1:
+                raise ValueError(f"sim.{name} must be >= 1, got {getattr(s, name)}")
+        lo, hi = self.commands.resample_interval
+        if not 0 < lo <= hi:
+            raise ValueError(f"commands.resample_interval must satisfy 0 < min <= max, got {(lo, hi)}")
+        for name in ("lin_vel_x", "lin_vel_y", "yaw_rate"):
+            lo, hi = getattr(self.commands, name)
+            if lo > hi:
+                raise ValueError(f"commands.{name}: min {lo} > max {hi}")
+        if not 0.0 <= self.commands.standing_prob <= 1.0:
+            raise ValueError(f"commands.standing_prob must be in [0, 1], got {self.commands.standing_prob}")
+        if self.commands.num_hand_targets < 1:
+            raise ValueError("commands.num_hand_targets must be >= 1")
+        if self.control.nonfinite_action not in ("zero", "error"):
+            raise ValueError(
+                f"control.nonfinite_action must be 'zero' or 'error', got {self.control.nonfinite_action!r}"
+            )
+        if not self.control.action_clip > 0:
+            raise ValueError("control.action_clip must be > 0")
+        for name in ("lin_vel", "yaw_rate", "hand_pos", "action", "action_rate", "prior"):
+            t: RewardTermCfg = getattr(self.rewards, name)
+            if t.weight < 0:
+                raise ValueError(f"rewards.{name}.weight must be >= 0 (the term's kind gives its sign), got {t.weight}")
+            if t.kind == RewardKind.EXP and not t.sigma > 0:
+                raise ValueError(f"rewards.{name}.sigma must be > 0 for an exp term, got {t.sigma}")
+        for name in ("action", "action_rate"):
+            if getattr(self.rewards, name).kind != RewardKind.L2:
+                raise ValueError(f"rewards.{name}.kind must be l2")
+        if not self.prior.sigma > 0:
+            raise ValueError("prior.sigma must be > 0")
+        if self.prior.max_frames < 1:
+            raise ValueError("prior.max_frames must be >= 1")
+        if self.max_episode_length < 1:
+            raise ValueError("terminations.episode_length_s is shorter than one policy step")
+        if not 0.0 <= self.resets.reference_prob <= 1.0:
+            raise ValueError("resets.reference_prob must be in [0, 1]")
+
+
+def from_dict(cls: type[T], data: dict[str, Any], *, _path: str = "") -> T:
+    """Build dataclass ``cls`` from nested dicts; unknown keys raise ``ValueError`` naming them.
+
+    Enum fields accept their value strings; tuple fields accept lists.
+    """
+    if not isinstance(data, dict):
+        raise ValueError(f"config {_path or cls.__name__}: expected a mapping, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        key = f"{_path}.{unknown[0]}" if _path else unknown[0]
+        raise ValueError(f"unknown config key {key!r} in {cls.__name__} (known: {', '.join(fields)})")
+    kwargs = {}
+    for name, value in data.items():
+        kwargs[name] = _convert(hints[name], value, f"{_path}.{name}" if _path else name)
+    return cls(**kwargs)
+
+
+def to_dict(cfg) -> dict[str, Any]:
+    """Nested plain dicts (enums as their values), e.g. for logging or JSON."""
+
+    def conv(v):
+        if dataclasses.is_dataclass(v):
+            return {f.name: conv(getattr(v, f.name)) for f in dataclasses.fields(v)}
+        if isinstance(v, enum.Enum):
+            return v.value
+        if isinstance(v, tuple):
+            return [conv(x) for x in v]
+        return v
+
+    return conv(cfg)
+
+
+def _convert(tp, value, path: str):
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        return from_dict(tp, value, _path=path)
+    if isinstance(tp, type) and issubclass(tp, enum.Enum):
+        try:
+            return tp(value) if not isinstance(value, tp) else value
+        except ValueError:
+            raise ValueError(f"config {path}: {value!r} is not one of {[e.value for e in tp]}") from None
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ValueError(f"config {path}: expected a list, got {value!r}")
+        args = typing.get_args(tp)
+        if len(args) != len(value):
+            raise ValueError(f"config {path}: expected {len(args)} values, got {len(value)}")
+        return tuple(_convert(a, v, path) for a, v in zip(args, value, strict=True))
+    if origin in (typing.Union, types.UnionType):
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"config {path}: expected a number, got {value!r}")
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValueError(f"config {path}: expected an integer, got {value!r}")
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ValueError(f"config {path}: expected true/false, got {value!r}")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ValueError(f"config {path}: expected a string, got {value!r}")
+        return value
+    return value
