@@ -29,7 +29,7 @@ log = logging.getLogger("gpu_session")
 def env_sanity(device: str, num_envs: int, steps: int) -> dict:
     from warploco.envs.h1_goal import H1GoalEnv
 
-    env = H1GoalEnv(num_envs=num_envs, device=device)
+    env = H1GoalEnv({"prior": {"reference": "standing_pose"}}, num_envs=num_envs, device=device)  # no library
     g = torch.Generator(device="cpu").manual_seed(0)
     done = 0
     finite = True

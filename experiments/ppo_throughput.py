@@ -37,7 +37,9 @@ def main() -> None:
 
     device = resolve_device(a.device)
     torch.manual_seed(a.seed)
-    env = RslRlVecEnv(H1GoalEnv(EnvCfg(seed=a.seed), num_envs=a.num_envs, device=device), log_interval=24)
+    env_cfg = EnvCfg(seed=a.seed)
+    env_cfg.prior.reference = "standing_pose"  # no motion library here
+    env = RslRlVecEnv(H1GoalEnv(env_cfg, num_envs=a.num_envs, device=device), log_interval=24)
     cfg = RunnerCfg()
     a.out.mkdir(parents=True, exist_ok=True)
     runner = OnPolicyRunner(env, to_rsl_rl(cfg), log_dir=str(a.out / "tb"), device=str(env.device))

@@ -2,14 +2,26 @@
 
 from __future__ import annotations
 
+import logging
+
+import mujoco
 import numpy as np
 import pytest
 import torch
 
 from warploco.envs.config import EnvCfg
 from warploco.envs.h1_goal import H1GoalEnv, wp
+from warploco.kernels import prior as k_prior
+from warploco.robot import lowest_geom_point
 
 N = 16
+
+
+def _cfg(seed: int = 0) -> EnvCfg:
+    """An env config for runs without a motion library: the prior compares with the standing pose."""
+    cfg = EnvCfg(seed=seed)
+    cfg.prior.reference = "standing_pose"
+    return cfg
 
 
 def _random_actions(steps: int, n: int = N, scale: float = 1.0, seed: int = 0) -> torch.Tensor:
@@ -19,7 +31,7 @@ def _random_actions(steps: int, n: int = N, scale: float = 1.0, seed: int = 0) -
 
 @pytest.fixture(scope="module")
 def env() -> H1GoalEnv:
-    return H1GoalEnv(EnvCfg(seed=1), num_envs=N, device="cpu")
+    return H1GoalEnv(_cfg(seed=1), num_envs=N, device="cpu")
 
 
 def _state(env: H1GoalEnv) -> dict[str, np.ndarray]:
@@ -100,16 +112,16 @@ def test_seeded_runs_are_bitwise_repeatable_and_graph_equals_eager():
     actions = _random_actions(30, n=8, scale=1.0, seed=3)
     runs = []
     for use_graph in (True, True, False):
-        e = H1GoalEnv(EnvCfg(seed=7), num_envs=8, device="cpu", use_graph=use_graph)
+        e = H1GoalEnv(_cfg(seed=7), num_envs=8, device="cpu", use_graph=use_graph)
         for t in range(30):
             e.step(actions[t])
         runs.append(_state(e))
     for key in runs[0]:
         np.testing.assert_array_equal(runs[0][key], runs[1][key], err_msg=f"graph rerun differs: {key}")
         np.testing.assert_array_equal(runs[0][key], runs[2][key], err_msg=f"graph vs eager differs: {key}")
-    other = H1GoalEnv(EnvCfg(seed=8), num_envs=8, device="cpu")
+    other = H1GoalEnv(_cfg(seed=8), num_envs=8, device="cpu")
     assert not np.array_equal(
-        other.data.qpos.numpy(), H1GoalEnv(EnvCfg(seed=7), num_envs=8, device="cpu").data.qpos.numpy()
+        other.data.qpos.numpy(), H1GoalEnv(_cfg(seed=7), num_envs=8, device="cpu").data.qpos.numpy()
     )
 
 
@@ -139,11 +151,13 @@ def test_bad_inputs_raise_clear_errors(env):
     with pytest.raises(ValueError, match="unknown config key 'bogus'"):
         H1GoalEnv({"bogus": 1}, num_envs=2, device="cpu")
     with pytest.raises(ValueError, match="device"):
-        H1GoalEnv(num_envs=2, device="cuda:7")
+        H1GoalEnv(_cfg(), num_envs=2, device="cuda:7")
 
 
 def test_error_mode_rejects_nonfinite_actions():
-    e = H1GoalEnv({"control": {"nonfinite_action": "error"}}, num_envs=2, device="cpu")
+    cfg = _cfg()
+    cfg.control.nonfinite_action = "error"
+    e = H1GoalEnv(cfg, num_envs=2, device="cpu")
     a = torch.zeros(2, 19)
     a[1, 4] = float("nan")
     with pytest.raises(ValueError, match=r"non-finite action entries in envs \[1\]"):
@@ -180,26 +194,144 @@ def _small_library():
     )  # fmt: skip
 
 
+def _lowest_points(env: H1GoalEnv, qpos: np.ndarray) -> np.ndarray:
+    """C MuJoCo: lowest robot geom point [m] of each qpos row (mj_kinematics on the env's model)."""
+    m = env.mj_model
+    d = mujoco.MjData(m)
+    out = []
+    for row in np.asarray(qpos, np.float64):
+        d.qpos[:] = row
+        mujoco.mj_kinematics(m, d)
+        out.append(lowest_geom_point(m, d))
+    return np.asarray(out)
+
+
 def test_reference_state_init_and_prior_use_the_motion_library():
     lib = _small_library()
     cfg = EnvCfg(seed=4)
     cfg.resets.reference_prob = 1.0
     cfg.resets.random_yaw = False
+    cfg.prior.ee_weight = 1.0  # the end effectors count in the prior too
     e = H1GoalEnv(cfg, num_envs=8, device="cpu", motion_lib=lib)
     qpos = e.qpos.numpy()
     ref_qpos, _ = lib.qpos_qvel(np.arange(lib.num_frames))
-    # every env starts on a library frame: joints equal, root z kept, root xy moved to the origin
+    # every env starts on a library frame: joints and orientation equal, root xy moved to the
+    # origin, root z moved so that the lowest geom point sits at the ground clearance
     d = np.abs(qpos[:, None, 7:] - ref_qpos[None, :, 7:].astype(np.float32)).max(axis=2)
     frame = d.argmin(axis=1)
     assert (d.min(axis=1) < 1e-6).all()
-    np.testing.assert_allclose(qpos[:, 2], ref_qpos[frame, 2], atol=1e-6)
     np.testing.assert_allclose(qpos[:, :2], 0.0, atol=1e-6)
     np.testing.assert_allclose(qpos[:, 3:7], ref_qpos[frame, 3:7], atol=1e-6)
+    np.testing.assert_allclose(qpos[:, 2] - ref_qpos[frame, 2], e.reset_lift.numpy(), atol=1e-6)
+    np.testing.assert_allclose(_lowest_points(e, qpos), cfg.resets.ground_clearance, atol=1e-5)
     # hand goals come from the library's hand positions
     hands = e.command.numpy()[:, 3:9].reshape(-1, 2, 3)
     lib_hands = lib.hand_targets().astype(np.float32)
     assert all(np.abs(lib_hands - h).max(axis=(1, 2)).min() < 1e-6 for h in hands)
-    # a state on a library frame has prior phi = 1 (the prior library holds the same frames)
-    e.step(torch.zeros(8, 19))
+    # phi = 1 on a library frame itself: the prior kernels on the reset state (joints and end
+    # effectors of the frame, the prior library holding every frame) give exp(-0) = 1.
     assert e.prior_library.shape[0] == lib.num_frames
-    assert (e.prior_phi.numpy() <= 1.0).all() and (e.prior_phi.numpy() > 0.0).all()
+    k_prior.prior_features(e.data.qpos, e.qpos_adr, e.ee_pos_h, 1.0, 1.0, e.prior_feat)
+    k_prior.motion_prior(e.prior_feat, e.prior_library, cfg.prior.sigma, e.prior_phi)
+    np.testing.assert_allclose(e.prior_phi.numpy(), 1.0, atol=1e-5)
+    # ... and less than 1 off the library: the same states with the left elbow bent by 0.3 rad
+    qpos_off = qpos.copy()
+    qpos_off[:, 7 + 14] += 0.3
+    e.data.qpos.assign(qpos_off)
+    k_prior.prior_features(e.data.qpos, e.qpos_adr, e.ee_pos_h, 1.0, 1.0, e.prior_feat)
+    k_prior.motion_prior(e.prior_feat, e.prior_library, cfg.prior.sigma, e.prior_phi)
+    assert (e.prior_phi.numpy() < np.exp(-0.08 / cfg.prior.sigma) + 1e-6).all()
+
+
+def test_prior_reference_is_explicit():
+    with pytest.raises(ValueError, match="prior.reference is 'library'.*no motion library"):
+        H1GoalEnv(EnvCfg(), num_envs=2, device="cpu")
+    with pytest.raises(ValueError, match="prior.reference must be"):
+        H1GoalEnv({"prior": {"reference": "nearest"}}, num_envs=2, device="cpu")
+    # standing pose: one prior frame, the standing keyframe's features
+    e = H1GoalEnv(_cfg(), num_envs=2, device="cpu")
+    assert e.prior_library.shape[0] == 1
+    np.testing.assert_allclose(e.prior_library.numpy()[0, :19], e.robot.default_joint_pos, atol=1e-7)
+    # a library with prior.reference = "standing_pose": the library gives goals, the prior stays standing
+    e = H1GoalEnv(_cfg(), num_envs=2, device="cpu", motion_lib=_small_library())
+    assert e.prior_library.shape[0] == 1
+
+
+def test_prior_choice_is_logged(caplog):
+    cfg = _cfg()
+    cfg.rewards.prior.weight = 0.0
+    cfg.prior.reference = "library"  # no library needed when the prior is off
+    with caplog.at_level(logging.INFO, logger="warploco.envs.h1_goal"):
+        H1GoalEnv(cfg, num_envs=2, device="cpu")
+        H1GoalEnv(_cfg(), num_envs=2, device="cpu")
+    msgs = [r.getMessage() for r in caplog.records]
+    assert any("motion prior: off" in m for m in msgs) and any("the standing pose" in m for m in msgs), msgs
+
+
+def _bumpy_library():
+    """Reference frames whose roots sit up to 4 cm inside or above the floor, knees bending."""
+    from warploco.imitation.motion_lib import MotionLibrary
+    from warploco.robot import H1, standing_height
+
+    t = np.arange(80) / 50.0
+    q = np.tile(H1.default_joint_pos, (80, 1))
+    q[:, 3] += 0.4 * np.sin(3 * t) ** 2  # left knee
+    q[:, 11] += 0.3 * np.sin(2 * t)  # left shoulder pitch
+    root_pos = np.stack([0 * t, 0 * t, standing_height() + 0.04 * np.sin(5 * t)], axis=1)
+    root_quat = np.tile([1.0, 0.0, 0.0, 0.0], (80, 1))
+    return MotionLibrary.from_trajectories(
+        fps=50.0, clip_names=["bumpy"], clip_sources=["test"], clip_length=[80], q=q, root_pos=root_pos,
+        root_quat=root_quat,
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("reference_prob", [0.0, 0.5])
+def test_no_reset_state_penetrates_the_floor(reference_prob):
+    """Issue 7: joint noise on, many envs and draws (env start, full resets, in-step resets), with and
+    without reference-state starts: C MuJoCo finds every reset state's lowest geom point at the
+    clearance (never more than 2 mm inside the floor)."""
+    cfg = _cfg(seed=11)
+    cfg.resets.joint_pos_noise = 0.2
+    cfg.terminations.episode_length_s = 0.1  # time-outs every 5 steps: in-step resets of every env
+    cfg.resets.reference_prob = reference_prob
+    n = 64
+    e = H1GoalEnv(cfg, num_envs=n, device="cpu", motion_lib=_bumpy_library() if reference_prob else None)
+    states = [e.qpos.numpy().copy()]
+    for _ in range(3):
+        e.reset()
+        states.append(e.qpos.numpy().copy())
+    for _ in range(10):
+        e.step(torch.zeros(n, 19))
+        done = e.reset_t.numpy()
+        states.append(e.qpos.numpy()[done].copy())
+    qpos = np.concatenate(states)
+    assert len(qpos) >= 6 * n
+    low = _lowest_points(e, qpos)
+    assert low.min() >= -0.002, low.min()
+    np.testing.assert_allclose(low, cfg.resets.ground_clearance, atol=1e-5)
+    assert np.abs(e.reset_lift.numpy()).max() > 0.002  # the lift did something
+
+
+def test_hand_target_curriculum_grows_on_the_device():
+    cfg = _cfg(seed=3)
+    cfg.commands.hand_curriculum_start = 0.25
+    cfg.commands.hand_curriculum_steps = 8
+    cfg.commands.hand_curriculum_interval = 2
+    e = H1GoalEnv(cfg, num_envs=4, device="cpu")
+    # the set is sorted nearest first (from the default hand positions)
+    from warploco.kernels import commands as k_cmd
+
+    hands = e.hand_targets.numpy()
+    err = ((hands - k_cmd.default_hand_positions()) ** 2).sum(axis=(1, 2))
+    assert np.all(np.diff(err) >= -1e-6)
+    seen = []
+    for _ in range(10):
+        e.step(torch.zeros(4, 19))
+        seen.append((e.log_metrics()["Curriculum/hand_target_fraction"], float(e.hand_fraction.numpy()[0])))
+    host = [a for a, _ in seen]
+    np.testing.assert_allclose([b for _, b in seen], host, rtol=1e-6)  # the device copy follows
+    np.testing.assert_allclose(host, [0.25, 0.4375, 0.4375, 0.625, 0.625, 0.8125, 0.8125, 1.0, 1.0, 1.0])
+    e.curriculum_step = 3  # resuming: the fraction of the last update at or before step 3
+    assert e.hand_target_fraction == 0.4375 and float(e.hand_fraction.numpy()[0]) == 0.4375
+    with pytest.raises(ValueError, match="curriculum_step"):
+        e.curriculum_step = -1

@@ -22,8 +22,9 @@ def _seed_rng(seed: int, state_out: wp.array[wp.uint32]):
 class Buffers:
     """Persistent command buffers of ``n`` envs, seeded like the env does."""
 
-    def __init__(self, n, seed, device, hands):
+    def __init__(self, n, seed, device, hands, fraction=1.0):
         self.hand = wp.array(hands, dtype=wp.vec3, device=device)
+        self.fraction = wp.array([fraction], dtype=float, device=device)
         self.force = wp.zeros(n, dtype=wp.bool, device=device)
         self.rng = wp.zeros(n, dtype=wp.uint32, device=device)
         self.timer = wp.zeros(n, dtype=float, device=device)
@@ -31,7 +32,7 @@ class Buffers:
         wp.launch(_seed_rng, dim=n, inputs=[seed], outputs=[self.rng], device=device)
 
     def update(self, params):
-        kc.update_commands(params, self.hand, self.force, self.rng, self.timer, self.command)
+        kc.update_commands(params, self.hand, self.fraction, self.force, self.rng, self.timer, self.command)
 
     def snapshot(self):
         return self.rng.numpy().copy(), self.timer.numpy().copy(), self.command.numpy().copy()
@@ -193,11 +194,15 @@ def test_graph_replay_equals_eager(cpu, hands):
         np.testing.assert_array_equal(x, y)
 
 
-def test_default_hand_targets_reachable_set():
-    t = kc.default_hand_targets(300, seed=3)
+@pytest.mark.parametrize("radius", [0.8, np.inf])
+def test_default_hand_targets_reachable_set(radius):
+    t = kc.default_hand_targets(300, seed=3, joint_radius=radius)
     assert t.shape == (300, 2, 3) and t.dtype == np.float32
-    np.testing.assert_array_equal(t, kc.default_hand_targets(300, seed=3))
-    assert not np.array_equal(t, kc.default_hand_targets(300, seed=4))
+    np.testing.assert_array_equal(t, kc.default_hand_targets(300, seed=3, joint_radius=radius))
+    assert not np.array_equal(t, kc.default_hand_targets(300, seed=4, joint_radius=radius))
+    # Sorted easiest first: the squared error of the default pose against each target grows.
+    e = ((t - kc.default_hand_positions()) ** 2).sum(axis=(1, 2))
+    assert np.all(np.diff(e) >= 0)
     # Rejection rules, checked from the robot table (torso box at (0, 0, 0.25) of the torso link,
     # which sits at the pelvis origin with the torso joint at its default 0).
     torso = next(b for b in H1.bodies if b.name == "torso_link")
@@ -215,22 +220,118 @@ def test_default_hand_targets_reachable_set():
         assert np.linalg.norm(t[:, h] - shoulder, axis=1).max() <= reach + 1e-4
         # The left hand is on the left, mostly (arms may cross, the hands never meet).
         assert np.mean((1 if h == 0 else -1) * (t[:, h, 1]) > 0) > 0.8
-    # A spread-out set, not one pose: spans at least 0.5 m along every axis.
-    assert np.all(t.reshape(-1, 3).max(0) - t.reshape(-1, 3).min(0) > 0.5)
+    # A spread-out set, not one pose: the whole-range set spans >= 0.5 m along every axis, the
+    # near-default one >= 0.2 m, and its hands stay within reach of the default hand positions.
+    span = t.reshape(-1, 3).max(0) - t.reshape(-1, 3).min(0)
+    assert np.all(span > (0.5 if np.isinf(radius) else 0.2)), span
+    per_hand = np.linalg.norm(t - kc.default_hand_positions(), axis=2)
+    if np.isfinite(radius):
+        assert 0.15 < np.median(per_hand) < 0.4 and per_hand.max() < 0.8, np.median(per_hand)
+    else:
+        assert np.median(per_hand) > 0.5
+
+
+def test_default_hand_positions_match_the_standing_keyframe():
+    import mujoco
+
+    from warploco import robot
+
+    m = robot.compile_model()
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, m.key("stand").id)
+    mujoco.mj_kinematics(m, d)
+    hands = np.stack([d.site(n).xpos - d.qpos[:3] for n in robot.HAND_SITES])
+    np.testing.assert_allclose(kc.default_hand_positions(), hands, atol=1e-12)
+
+
+def test_order_by_distance_sorts_by_squared_error_stably(rng):
+    ref = rng.normal(size=(2, 3))
+    t = rng.normal(size=(50, 2, 3))
+    t[10] = t[3]  # a tie keeps the original order
+    out = kc.order_by_distance(t, ref)
+    e = ((t - ref) ** 2).sum(axis=(1, 2))
+    np.testing.assert_array_equal(out, t[np.argsort(e, kind="stable")])
+    assert np.all(np.diff(((out - ref) ** 2).sum(axis=(1, 2))) >= 0)
+
+
+@pytest.mark.parametrize(("fraction", "usable"), [(0.25, 8), (0.2, 7), (1e-6, 1), (0.0, 1), (1.0, 32)])
+def test_hand_fraction_limits_the_rows_drawn(cpu, hands, fraction, usable):
+    """Goals come from the first clamp(ceil(f K), 1, K) rows only, uniformly (K = 32)."""
+    n = 4000
+    b = Buffers(n, 5, cpu, hands, fraction=fraction)
+    b.force.fill_(True)
+    b.update(kc.command_params(CommandCfg(), DT))
+    pairs = b.command.numpy()[:, 3:9].reshape(n, 2, 3)
+    rows = np.all(pairs[:, None] == hands[None], axis=(2, 3)).argmax(axis=1)
+    hist = np.bincount(rows, minlength=len(hands))
+    assert hist[usable:].sum() == 0 and np.all(hist[:usable] > 0), hist
+    expected = n / usable
+    assert np.all(np.abs(hist[:usable] - expected) < 5 * np.sqrt(expected) + 1), hist
+
+
+def test_hand_fraction_is_read_on_the_device_by_a_captured_graph(cpu, hands):
+    n = 2000
+    b = Buffers(n, 8, cpu, hands, fraction=0.1)
+    b.force.fill_(True)
+    p = kc.command_params(CommandCfg(), DT)
+    with wp.ScopedCapture(device=cpu) as cap:
+        b.update(p)
+    top = []
+    for f in (0.1, 1.0):
+        b.fraction.fill_(f)  # in place: the graph sees the new value
+        wp.capture_launch(cap.graph)
+        pairs = b.command.numpy()[:, 3:9].reshape(n, 2, 3)
+        top.append(np.all(pairs[:, None] == hands[None], axis=(2, 3)).argmax(axis=1).max())
+    assert top[0] == 3 and top[1] >= 28, top  # ceil(0.1 * 32) = 4 rows, then all 32
+
+
+def test_hand_fraction_schedule():
+    f = [kc.hand_fraction_schedule(s, 0.2, 1000) for s in (0, 250, 500, 1000, 5000, -3)]
+    np.testing.assert_allclose(f, [0.2, 0.4, 0.6, 1.0, 1.0, 0.2])
+    assert kc.hand_fraction_schedule(0, 0.2, 0) == 1.0
+
+
+def test_hand_term_is_informative_at_the_default_pose():
+    """Issue 7: fraction of default-distribution targets whose hand term exp(-e / sigma^2), at the
+    default pose, exceeds 10 % of its maximum (e = sum over hands |p_h - p_h*|^2)."""
+    from warploco.config import RewardCfg
+
+    c, sigma = CommandCfg(), RewardCfg().hand_pos.sigma
+    t = kc.default_hand_targets(c.num_hand_targets, c.hand_target_seed, joint_radius=c.hand_joint_radius)
+    term = np.exp(-((t - kc.default_hand_positions()) ** 2).sum(axis=(1, 2)) / sigma**2)
+    informative = term > 0.1
+    start = informative[: int(np.ceil(c.hand_curriculum_start * len(t)))].mean()
+    full_range = kc.default_hand_targets(1000, c.hand_target_seed, joint_radius=np.inf)
+    old = np.exp(-((full_range - kc.default_hand_positions()) ** 2).sum(axis=(1, 2)) / 0.2**2) > 0.1
+    print(
+        f"\nhand term > 10 % of max at the default pose (sigma {sigma} m, radius {c.hand_joint_radius} rad): "
+        f"{informative.mean():.3f} of {len(t)} targets (curriculum start {c.hand_curriculum_start}: {start:.3f}); "
+        f"median term {np.median(term):.3f}; old full-range set with sigma 0.2: {old.mean():.3f}"
+    )
+    assert informative.mean() > 0.6 and start == 1.0
+    assert old.mean() < 0.05
 
 
 def test_bad_inputs_raise(cpu, hands):
     b = Buffers(8, 0, cpu, hands)
     p = kc.command_params(CommandCfg(), DT)
     with pytest.raises(ValueError, match="timer"):
-        kc.update_commands(p, b.hand, b.force, b.rng, wp.zeros(7, dtype=float, device=cpu), b.command)
+        kc.update_commands(p, b.hand, b.fraction, b.force, b.rng, wp.zeros(7, dtype=float, device=cpu), b.command)
     with pytest.raises(ValueError, match="force_in.*dtype"):
-        kc.update_commands(p, b.hand, wp.zeros(8, dtype=wp.int32, device=cpu), b.rng, b.timer, b.command)
+        kc.update_commands(p, b.hand, b.fraction, wp.zeros(8, dtype=wp.int32, device=cpu), b.rng, b.timer, b.command)
     with pytest.raises(ValueError, match="hand_targets"):
-        kc.update_commands(p, wp.zeros((0, 2), dtype=wp.vec3, device=cpu), b.force, b.rng, b.timer, b.command)
+        kc.update_commands(
+            p, wp.zeros((0, 2), dtype=wp.vec3, device=cpu), b.fraction, b.force, b.rng, b.timer, b.command
+        )
+    with pytest.raises(ValueError, match="hand_fraction"):
+        kc.update_commands(p, b.hand, wp.zeros(2, dtype=float, device=cpu), b.force, b.rng, b.timer, b.command)
     with pytest.raises(ValueError, match="policy_dt"):
         kc.command_params(CommandCfg(), 0.0)
     with pytest.raises(ValueError, match="lin_vel_x"):
         kc.command_params(dataclasses.replace(CommandCfg(), lin_vel_x=(1.0, 0.0)), DT)
     with pytest.raises(ValueError, match="num"):
         kc.default_hand_targets(0, seed=0)
+    with pytest.raises(ValueError, match="joint_radius"):
+        kc.default_hand_targets(4, seed=0, joint_radius=0.0)
+    with pytest.raises(ValueError, match="hand_targets: shape"):
+        kc.order_by_distance(np.zeros((4, 3)), np.zeros((2, 3)))

@@ -12,7 +12,9 @@ from warploco.rl.config import PolicyCfg, RunnerCfg, to_rsl_rl
 
 
 def _vec_env(n: int = 8) -> RslRlVecEnv:
-    return RslRlVecEnv(H1GoalEnv(EnvCfg(seed=2), num_envs=n, device="cpu"))
+    cfg = EnvCfg(seed=2)
+    cfg.prior.reference = "standing_pose"  # no motion library here
+    return RslRlVecEnv(H1GoalEnv(cfg, num_envs=n, device="cpu"))
 
 
 def test_step_contract_and_observations_do_not_alias():

@@ -99,6 +99,17 @@ class CommandCfg:
     """Size of the default reachable set of hand targets (used when no motion library gives one)."""
     hand_target_seed: int = 12345
     """Seed of the default reachable set."""
+    hand_joint_radius: float = 0.8
+    """Default reachable set: each arm joint is its default angle + U(-radius, radius) [rad] (clipped
+    to its range), so targets stay near the default hand positions (per-hand median ~0.26 m away)."""
+    hand_curriculum_start: float = 0.2
+    """Fraction of the reachable set (sorted by distance from the default hand positions, nearest
+    first) that goals are drawn from at the start of training."""
+    hand_curriculum_steps: int = 10_000
+    """Policy steps (``step`` calls) over which that fraction grows linearly to 1; 0: the whole set
+    from the start."""
+    hand_curriculum_interval: int = 24
+    """The fraction is updated on the device every this many policy steps (no host sync)."""
 
 
 @dataclass(kw_only=True)
@@ -138,7 +149,7 @@ class RewardCfg:
     """Planar root velocity tracking, heading frame: e = |v_xy - v*_xy|^2."""
     yaw_rate: RewardTermCfg = field(default_factory=lambda: RewardTermCfg(weight=0.5, kind=RewardKind.EXP, sigma=0.5))
     """Turning-rate tracking: e = (yaw_rate - yaw_rate*)^2."""
-    hand_pos: RewardTermCfg = field(default_factory=lambda: RewardTermCfg(weight=0.5, kind=RewardKind.EXP, sigma=0.2))
+    hand_pos: RewardTermCfg = field(default_factory=lambda: RewardTermCfg(weight=0.5, kind=RewardKind.EXP, sigma=0.3))
     """Hand position tracking relative to the pelvis, heading frame: e = sum over hands |p - p*|^2."""
     action: RewardTermCfg = field(default_factory=lambda: RewardTermCfg(weight=0.01))
     """Action magnitude: e = |a|^2 (always L2)."""
@@ -164,6 +175,10 @@ class PriorCfg:
     """Weight of the squared end-effector position distance (heading frame, relative to the pelvis)."""
     max_frames: int = 2048
     """At most this many library frames (evenly subsampled) are compared with each state."""
+    reference: str = "library"
+    """What the prior compares the robot's pose with: ``"library"`` (the motion library's frames;
+    the env refuses to start without a library when ``rewards.prior.weight > 0``) or
+    ``"standing_pose"`` (the default standing pose alone: "stay near the standing pose")."""
 
 
 @dataclass(kw_only=True)
@@ -193,6 +208,9 @@ class ResetCfg:
     reference_prob: float = 0.0
     """Probability of starting from a motion-library state (reference-state initialisation) when a
     library is given."""
+    ground_clearance: float = 0.001
+    """After the noise, every reset state's root is moved up or down so that its lowest geom point
+    sits this high above the floor [m]."""
 
 
 @dataclass(kw_only=True)
@@ -264,6 +282,20 @@ class EnvCfg:
             raise ValueError("terminations.episode_length_s is shorter than one policy step")
         if not 0.0 <= self.resets.reference_prob <= 1.0:
             raise ValueError("resets.reference_prob must be in [0, 1]")
+        if not 0.0 <= self.resets.ground_clearance < 0.5:
+            raise ValueError(f"resets.ground_clearance must be in [0, 0.5) m, got {self.resets.ground_clearance}")
+        if self.prior.reference not in ("library", "standing_pose"):
+            raise ValueError(f"prior.reference must be 'library' or 'standing_pose', got {self.prior.reference!r}")
+        c = self.commands
+        if not c.hand_joint_radius > 0:
+            raise ValueError(f"commands.hand_joint_radius must be > 0 rad, got {c.hand_joint_radius}")
+        if not 0.0 < c.hand_curriculum_start <= 1.0:
+            raise ValueError(f"commands.hand_curriculum_start must be in (0, 1], got {c.hand_curriculum_start}")
+        if c.hand_curriculum_steps < 0 or c.hand_curriculum_interval < 1:
+            raise ValueError(
+                "commands.hand_curriculum_steps must be >= 0 and commands.hand_curriculum_interval >= 1, got "
+                f"{c.hand_curriculum_steps}, {c.hand_curriculum_interval}"
+            )
 
 
 def from_dict(cls: type[T], data: dict[str, Any], *, _path: str = "") -> T:

@@ -51,7 +51,7 @@ def bench_one(num_envs: int, device: str | None, *, reps: int = 20, blocks: int 
     """Measure one size. ``reps`` policy steps per block, ``blocks`` alternating blocks."""
     from warploco.envs.h1_goal import H1GoalEnv, mjw, wp
 
-    env = H1GoalEnv(num_envs=num_envs, device=device)
+    env = H1GoalEnv({"prior": {"reference": "standing_pose"}}, num_envs=num_envs, device=device)  # no library
     gen = torch.Generator(device="cpu").manual_seed(seed)
     action = (0.3 * torch.randn(env.num_envs, env.layout.num_actions, generator=gen)).to(env.torch_device)
     env.capture()

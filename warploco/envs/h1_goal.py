@@ -28,6 +28,7 @@ from warploco import robot as robot_mod
 from warploco.envs.config import EnvCfg, from_dict
 from warploco.kernels import commands as k_cmd
 from warploco.kernels import control as k_ctrl
+from warploco.kernels import ground as k_ground
 from warploco.kernels import kinematics as k_kin
 from warploco.kernels import observations as k_obs
 from warploco.kernels import prior as k_prior
@@ -63,8 +64,9 @@ class H1GoalEnv:
         num_envs: Number of parallel environments (MuJoCo Warp worlds), > 0.
         device: ``cpu``, ``cuda:N`` (default: CUDA when present).
         motion_lib: Optional :class:`warploco.imitation.motion_lib.MotionLibrary`: gives the motion
-            prior's reference frames, the reachable set of hand goals and reference-state
-            initialisation (``cfg.resets.reference_prob``).
+            prior's reference frames (``cfg.prior.reference == "library"``, the default: without a
+            library and with a prior weight > 0 the env raises ``ValueError``), the reachable set of
+            hand goals and reference-state initialisation (``cfg.resets.reference_prob``).
         robot: The robot description (default: the H1).
         use_graph: Capture the step in a graph and replay it (default). ``False`` launches eagerly
             (same kernels, same results).
@@ -88,6 +90,7 @@ class H1GoalEnv:
         cfg.validate()
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs <= 0:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        _check_prior_reference(cfg, motion_lib)
         self.cfg = cfg
         self.num_envs = int(num_envs)
         self.device = resolve_device(device)
@@ -207,6 +210,7 @@ class H1GoalEnv:
 
         # Motion library: prior frames, hand goals, reference states
         self.motion_lib = motion_lib
+        stand_qpos = np.asarray(self.default_qpos.numpy(), np.float64)[None]
         if motion_lib is not None:
             hand = motion_lib.hand_targets()
             ref_qpos, ref_qvel = motion_lib.qpos_qvel(np.arange(motion_lib.num_frames))
@@ -216,20 +220,32 @@ class H1GoalEnv:
                 )
             ref_ee_h = motion_lib.end_effectors_heading()
         else:
-            hand = k_cmd.default_hand_targets(cfg.commands.num_hand_targets, cfg.commands.hand_target_seed)
-            ref_qpos = np.asarray(self.default_qpos.numpy(), np.float64)[None]
-            ref_qvel = np.zeros((1, self.mj_model.nv))
+            c = cfg.commands
+            hand = k_cmd.default_hand_targets(c.num_hand_targets, c.hand_target_seed, joint_radius=c.hand_joint_radius)
+            ref_qpos, ref_qvel = stand_qpos, np.zeros((1, self.mj_model.nv))
             ref_ee_h = _standing_ee_heading(self.mj_model)
+        # Easiest goals first: the hand curriculum draws from the first fraction of the set.
+        hand = k_cmd.order_by_distance(np.asarray(hand), k_cmd.default_hand_positions())
         self.hand_targets = wp.array(np.asarray(hand, np.float32), dtype=wp.vec3)
+        self._curriculum_step = 0
+        self._hand_fraction_value = self._hand_fraction_at(0)
+        self.hand_fraction = wp.array([self._hand_fraction_value], dtype=wp.float32)
         self.ref_qpos = wp.array(np.asarray(ref_qpos, np.float32), dtype=wp.float32)
         self.ref_qvel = wp.array(np.asarray(ref_qvel, np.float32), dtype=wp.float32)
         num_ref = self.ref_qpos.shape[0] if motion_lib is not None else 0
         self.reset_params = k_reset.reset_params(cfg.resets, num_ref=num_ref)
-        # Prior library: the same feature kernel on (evenly subsampled) reference frames.
-        m = self.ref_qpos.shape[0]
+        self.ground_params = k_ground.ground_params(self.mj_model, cfg.resets.ground_clearance)
+        self.reset_lift = z(n)
+        # Prior library: the same feature kernel on (evenly subsampled) reference frames, or the
+        # standing pose alone (cfg.prior.reference, checked in __init__).
+        if cfg.prior.reference == "standing_pose":
+            prior_qpos, prior_ee_h = stand_qpos, _standing_ee_heading(self.mj_model)
+        else:
+            prior_qpos, prior_ee_h = ref_qpos, ref_ee_h
+        m = len(prior_qpos)
         pick = np.unique(np.linspace(0, m - 1, min(m, cfg.prior.max_frames)).round().astype(np.int64))
-        lib_qpos = wp.array(np.asarray(ref_qpos, np.float32)[pick], dtype=wp.float32)
-        lib_ee = wp.array(np.asarray(ref_ee_h, np.float32)[pick], dtype=wp.vec3)
+        lib_qpos = wp.array(np.asarray(prior_qpos, np.float32)[pick], dtype=wp.float32)
+        lib_ee = wp.array(np.asarray(prior_ee_h, np.float32)[pick], dtype=wp.vec3)
         self.prior_library = z(len(pick), k_prior.feature_dim(na, 4))
         k_prior.prior_features(
             lib_qpos, self.qpos_adr, lib_ee, cfg.prior.joint_weight, cfg.prior.ee_weight, self.prior_library
@@ -370,12 +386,33 @@ class H1GoalEnv:
             self.last_episode_sums,
         )
         k_cmd.update_commands(
-            self.command_params, self.hand_targets, mask, self.rng_state, self.command_timer, self.command
+            self.command_params,
+            self.hand_targets,
+            self.hand_fraction,
+            mask,
+            self.rng_state,
+            self.command_timer,
+            self.command,
         )
         # Reset envs have new positions: recompute kinematics before the observations read the end
         # effectors (the observation kernel derives the base terms from qpos/qvel itself). cvel is
         # stale for reset envs, so the velocities go to a scratch buffer.
         mjw.kinematics(self.model, d)
+        # Put each reset env's lowest geom point at the ground clearance: the root moves vertically
+        # and the kernel shifts the positions kinematics just wrote (cheaper than a second call).
+        k_ground.lift_to_ground(
+            self.ground_params,
+            mask,
+            d.qpos,
+            d.geom_xpos,
+            d.geom_xmat,
+            d.xpos,
+            d.xipos,
+            d.xanchor,
+            d.site_xpos,
+            d.subtree_com,
+            self.reset_lift,
+        )
         self._end_effectors(self._ee_vel_scratch)
         k_obs.compute_observations(
             self.obs_params,
@@ -413,6 +450,7 @@ class H1GoalEnv:
         """
         self._check_action(action)
         self._action_in_t.copy_(action)
+        self._advance_curriculum()
         if self.use_graph and self._graph is None:
             self.capture()
         with wp.ScopedDevice(self.device):
@@ -421,6 +459,39 @@ class H1GoalEnv:
             else:
                 self.simulate()
         return self.obs, self.reward_t, self.terminated_t, self.time_out_t
+
+    def _hand_fraction_at(self, step: int) -> float:
+        c = self.cfg.commands
+        return k_cmd.hand_fraction_schedule(step, c.hand_curriculum_start, c.hand_curriculum_steps)
+
+    def _advance_curriculum(self) -> None:
+        """Count a policy step; every ``hand_curriculum_interval`` steps write the hand-target fraction
+        to its device array (a fill on the env's stream before the step: no host sync)."""
+        self._curriculum_step += 1
+        if self._curriculum_step % self.cfg.commands.hand_curriculum_interval == 0:
+            f = self._hand_fraction_at(self._curriculum_step)
+            if f != self._hand_fraction_value:
+                self._hand_fraction_value = f
+                self.hand_fraction.fill_(f)
+
+    @property
+    def curriculum_step(self) -> int:
+        """Policy steps counted by the curriculum (set it to resume a run; the fraction follows)."""
+        return self._curriculum_step
+
+    @curriculum_step.setter
+    def curriculum_step(self, step: int) -> None:
+        if isinstance(step, bool) or not isinstance(step, (int, np.integer)) or step < 0:
+            raise ValueError(f"curriculum_step must be an integer >= 0, got {step!r}")
+        self._curriculum_step = int(step)
+        interval = self.cfg.commands.hand_curriculum_interval
+        self._hand_fraction_value = self._hand_fraction_at(self._curriculum_step // interval * interval)
+        self.hand_fraction.fill_(self._hand_fraction_value)
+
+    @property
+    def hand_target_fraction(self) -> float:
+        """Fraction of the (sorted) hand-target set that new goals are drawn from now."""
+        return self._hand_fraction_value
 
     def _check_action(self, action) -> None:
         if not isinstance(action, torch.Tensor):
@@ -485,7 +556,24 @@ class H1GoalEnv:
         out["Env/falls"] = float(t(self.fall_count).sum())
         out["Env/nonfinite_states"] = float(t(self.nonfinite_state_count).sum())
         out["Env/nonfinite_actions"] = float(t(self.nonfinite_action_count).sum())
+        out["Curriculum/hand_target_fraction"] = self._hand_fraction_value
         return out
+
+
+def _check_prior_reference(cfg: EnvCfg, motion_lib) -> None:
+    """Refuse a library prior without a library; log what the prior compares with."""
+    ref, weight = cfg.prior.reference, cfg.rewards.prior.weight
+    if ref == "library" and motion_lib is None and weight > 0:
+        raise ValueError(
+            f"prior.reference is 'library' and rewards.prior.weight = {weight} > 0, but no motion library was "
+            "given: pass motion_lib=..., or set prior.reference = 'standing_pose' (or rewards.prior.weight = 0)"
+        )
+    if weight == 0:
+        log.info("motion prior: off (rewards.prior.weight = 0)")
+    elif ref == "standing_pose":
+        log.info("motion prior: the standing pose (prior.reference = 'standing_pose'), weight %g", weight)
+    else:
+        log.info("motion prior: %d motion-library frames, weight %g", motion_lib.num_frames, weight)
 
 
 def _standing_ee_heading(mjm) -> np.ndarray:

@@ -11,7 +11,10 @@ Layout of a command row (``COMMAND_DIM = 9``, float32)::
 Each env carries its own timer [s]. Every policy step ``update_commands`` counts it down by the
 policy step ``dt``; an env whose timer runs out (or whose ``force`` flag is set, e.g. because it was
 reset this step) draws a new goal and a new interval. Hand targets are rows of a reachable set
-(``hand_targets``, e.g. :func:`default_hand_targets` or the motion library's hand positions).
+(``hand_targets``, e.g. :func:`default_hand_targets` or the motion library's hand positions) sorted
+by distance from the default hand positions (:func:`order_by_distance`); a goal takes a row among
+the first ``ceil(f * K)`` of them, ``f`` read from a 1-element device array (``hand_fraction``,
+a curriculum the env grows from a start value to 1 without host syncs).
 
 Intervals are drawn on the policy clock: a whole number of steps ``k`` uniform among the steps whose
 duration ``k * dt`` lies in ``[interval_min, interval_max]``, so an interval never leaves that range
@@ -113,6 +116,7 @@ def _update_commands(
     # Model:
     params: CommandParams,
     hand_targets: wp.array2d[wp.vec3],
+    hand_fraction: wp.array[float],
     # Data in:
     force_in: wp.array[wp.bool],
     # Data in/out:
@@ -132,7 +136,9 @@ def _update_commands(
     vx = wp.randf(s, params.vx_min, params.vx_max)
     vy = wp.randf(s, params.vy_min, params.vy_max)
     yaw = wp.randf(s, params.yaw_min, params.yaw_max)
-    k = wp.randi(s, 0, hand_targets.shape[0])
+    num_hands = hand_targets.shape[0]
+    usable = wp.clamp(int(wp.ceil(hand_fraction[0] * float(num_hands) - 1.0e-4)), 1, num_hands)
+    k = wp.randi(s, 0, usable)
     steps = interval_steps(params.interval_min, params.interval_max, params.dt)
     n = wp.randi(s, steps[0], steps[1] + 1)
     rng_state[i] = s
@@ -155,6 +161,7 @@ def _update_commands(
 def update_commands(
     params: CommandParams,
     hand_targets: wp.array2d[wp.vec3],
+    hand_fraction: wp.array[float],
     force_in: wp.array[wp.bool],
     rng_state: wp.array[wp.uint32],
     timer: wp.array[float],
@@ -164,13 +171,16 @@ def update_commands(
 
     An env resamples when its timer drops below half a step or ``force_in`` is set: velocity and yaw
     rate uniform in their ranges (all three zero with probability ``standing_prob``), a hand pair
-    ``hand_targets[k]`` with ``k`` uniform, and a new timer of ``k_steps * dt`` (see the module
+    ``hand_targets[k]`` with ``k`` uniform in ``[0, clamp(ceil(f * K), 1, K))``, ``f = hand_fraction[0]``,
+    and a new timer of ``k_steps * dt`` (see the module
     docstring). A zero timer (fresh buffers) resamples on the first call. Graph-capturable.
 
     Args:
         params: ranges and the policy step.
         hand_targets: reachable (left, right) hand targets, pelvis-relative, heading frame [m].
-            Shape: (K, 2) vec3, K >= 1.
+            Shape: (K, 2) vec3, K >= 1; sorted easiest first (:func:`order_by_distance`).
+        hand_fraction: fraction f of the set in use (the first ceil(f * K) rows), read on the device
+            (graph-safe: change it in place, e.g. ``fill_``). Shape: (1,) float32.
         force_in: resample now regardless of the timer. Shape: (N,) bool.
         rng_state: per-env random state, advanced in place by resampling envs. Shape: (N,) uint32.
         timer: time left of the current goal [s], in/out. Shape: (N,) float32.
@@ -182,13 +192,14 @@ def update_commands(
     _check("hand_targets", hand_targets, wp.vec3, (None, 2), dev)
     if hand_targets.shape[0] < 1:
         raise ValueError("hand_targets: need at least one (left, right) pair")
+    _check("hand_fraction", hand_fraction, wp.float32, (1,), dev)
     _check("force_in", force_in, wp.bool, (n,), dev)
     _check("rng_state", rng_state, wp.uint32, (n,), dev)
     _check("timer", timer, wp.float32, (n,), dev)
     wp.launch(
         _update_commands,
         dim=n,
-        inputs=[params, hand_targets, force_in],
+        inputs=[params, hand_targets, hand_fraction, force_in],
         outputs=[rng_state, timer, command],
         device=dev,
     )
@@ -202,18 +213,21 @@ def default_hand_targets(
     num: int,
     seed: int,
     *,
+    joint_radius: float = 0.8,
     torso_margin: float = 0.05,
     min_hand_distance: float = 0.1,
 ) -> np.ndarray:
-    """A reachable set of (left, right) hand positions relative to the pelvis, heading frame [m].
+    """A reachable set of (left, right) hand positions near the default pose, pelvis-relative, heading frame [m].
 
     Made by forward kinematics, so every target is reachable by construction: the pelvis is placed
     at the origin, upright (its heading frame is the world frame), the legs and the torso joint
-    at the default pose; the 8 arm joints are drawn uniformly within the H1's joint limits; C
-    MuJoCo's ``mj_kinematics`` gives the hand sites. A draw is rejected when a hand lies inside the
-    torso box geom grown by ``torso_margin`` [m], below the pelvis (z < 0), or when the two hands
-    are closer than ``min_hand_distance`` [m]; draws continue until ``num`` pairs are accepted.
-    Deterministic for a given ``seed``.
+    at the default pose; each of the 8 arm joints is its default angle + U(-joint_radius,
+    joint_radius) [rad], clipped to the H1's joint limits (``joint_radius = inf``: uniform over the
+    whole range); C MuJoCo's ``mj_kinematics`` gives the hand sites. A draw is rejected when a hand
+    lies inside the torso box geom grown by ``torso_margin`` [m], below the pelvis (z < 0), or when
+    the two hands are closer than ``min_hand_distance`` [m]; draws continue until ``num`` pairs are
+    accepted. The set is returned sorted by distance from the default hand positions
+    (:func:`order_by_distance`, easiest first). Deterministic for a given ``seed``.
 
     Returns:
         Shape: (num, 2, 3) float32; ``[k, 0]`` left hand, ``[k, 1]`` right hand.
@@ -224,6 +238,8 @@ def default_hand_targets(
 
     if num < 1:
         raise ValueError(f"num must be >= 1, got {num}")
+    if not joint_radius > 0.0:
+        raise ValueError(f"joint_radius must be > 0 rad, got {joint_radius}")
     m = robot.compile_model()
     d = mujoco.MjData(m)
     arm = [j for j in robot.JOINT_NAMES if "shoulder" in j or "elbow" in j]
@@ -237,13 +253,15 @@ def default_hand_targets(
 
     base = robot.standing_qpos()
     base[:3] = 0.0
+    q0 = base[adr]
+    lo_draw, hi_draw = np.maximum(lo, q0 - joint_radius), np.minimum(hi, q0 + joint_radius)
     rng = np.random.default_rng(seed)
     out = np.empty((num, 2, 3), dtype=np.float64)
     count = 0
     max_draws = 1000 * num + 10_000
     for _ in range(max_draws):
         d.qpos[:] = base
-        d.qpos[adr] = rng.uniform(lo, hi)
+        d.qpos[adr] = rng.uniform(lo_draw, hi_draw)
         mujoco.mj_kinematics(m, d)
         hands = d.site_xpos[sites] - d.xpos[pelvis]
         local = (hands - (d.geom_xpos[box] - d.xpos[pelvis])) @ d.geom_xmat[box].reshape(3, 3)
@@ -253,8 +271,52 @@ def default_hand_targets(
         out[count] = hands
         count += 1
         if count == num:
-            return out.astype(np.float32)
+            return order_by_distance(out, default_hand_positions()).astype(np.float32)
     raise RuntimeError(f"only {count} of {num} hand targets accepted after {max_draws} draws")
+
+
+def default_hand_positions() -> np.ndarray:
+    """(left, right) hand sites of the default pose, pelvis-relative, heading frame [m]. Shape: (2, 3) float64."""
+    import mujoco
+
+    from warploco import robot
+
+    m = robot.compile_model()
+    d = mujoco.MjData(m)
+    d.qpos[:] = robot.standing_qpos()
+    mujoco.mj_kinematics(m, d)
+    return d.site_xpos[[m.site(s).id for s in robot.HAND_SITES]] - d.xpos[m.body(robot.ROOT_BODY).id]
+
+
+def order_by_distance(hand_targets: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """The rows of a hand-target set sorted by ``sum_h |p_h - reference_h|^2`` (nearest first; stable).
+
+    With ``reference`` the default hand positions this is the squared error the hand reward term sees
+    at the default pose, so the first rows are the easiest goals (the curriculum's start).
+
+    Args:
+        hand_targets: Shape: (K, 2, 3) [m].
+        reference: Shape: (2, 3) [m].
+
+    Returns:
+        Shape: (K, 2, 3), the dtype of ``hand_targets``.
+    """
+    t = np.asarray(hand_targets)
+    if t.ndim != 3 or t.shape[1:] != (2, 3):
+        raise ValueError(f"hand_targets: shape {t.shape}, expected (K, 2, 3)")
+    ref = np.asarray(reference, np.float64)
+    if ref.shape != (2, 3):
+        raise ValueError(f"reference: shape {ref.shape}, expected (2, 3)")
+    e = ((t.astype(np.float64) - ref) ** 2).sum(axis=(1, 2))
+    return t[np.argsort(e, kind="stable")]
+
+
+def hand_fraction_schedule(step: int, start: float, ramp_steps: int) -> float:
+    """Curriculum fraction of the hand-target set after ``step`` policy steps: a linear ramp from
+    ``start`` to 1 over ``ramp_steps`` steps (``ramp_steps == 0``: 1 from the start)."""
+    if ramp_steps <= 0:
+        return 1.0
+    return float(min(1.0, start + (1.0 - start) * max(step, 0) / ramp_steps))
 
 
 def interval_step_range(interval: tuple[float, float], policy_dt: float) -> tuple[int, int]:
