@@ -1,6 +1,127 @@
-"""`warploco` RL-stage subcommands (train, eval, ...). Each is a typed function; tyro builds its parser."""
+"""`warploco` RL-stage subcommands: train, eval. Typed functions; tyro builds the parsers."""
 
 from __future__ import annotations
 
-COMMANDS: dict = {}
+import json
+import logging
+from pathlib import Path
+
+log = logging.getLogger("warploco")
+
+
+def train(
+    preset: str = "tiny",
+    out: Path | None = None,
+    motions: Path | None = None,
+    init: Path | None = None,
+    resume: Path | None = None,
+    seed: int = 0,
+    num_envs: int | None = None,
+    max_steps: int | None = None,
+    device: str | None = None,
+    time_limit_s: float | None = None,
+) -> None:
+    """Train a policy with PPO (rsl-rl) on the batched H1 env; writes checkpoints, train.csv, TensorBoard logs.
+
+    Args:
+        preset: `tiny` (CPU smoke size), `paper` (eq. 4 + shaping, motion prior; one GPU) or `eq4`.
+        out: Run folder (default runs/train/<preset>-s<seed>).
+        motions: Motion library .npz (`warploco retarget`); `paper`/`eq4` need one for the prior.
+        init: Pretrained actor (`warploco pretrain --out actor.pt`) to start from.
+        resume: Run folder to continue exactly from its newest checkpoint (same preset and sizes).
+        seed: Seed of torch and of the env.
+        num_envs: Override the preset's number of envs.
+        max_steps: Override the preset's total env-step budget.
+        device: `cpu`, `cuda:0`, ... (default: CUDA when present).
+        time_limit_s: Stop with a checkpoint once this much wall time has passed (a job of a chain).
+    """
+    from warploco.rl import presets
+    from warploco.rl import train as _train
+    from warploco.warp_setup import resolve_device
+
+    cfg = presets.get_preset(preset)
+    if num_envs is not None:
+        if num_envs < 1:
+            raise ValueError(f"--num-envs must be >= 1, got {num_envs}")
+        cfg.num_envs = num_envs
+    if max_steps is not None:
+        if max_steps < 1:
+            raise ValueError(f"--max-steps must be >= 1, got {max_steps}")
+        cfg.max_env_steps = max_steps
+    run_dir = resume or out or Path("runs/train") / f"{preset}-s{seed}"
+    dev = resolve_device(device)
+    log.info(
+        "train: preset %s, %d envs, budget %d env steps, device %s, run %s",
+        preset,
+        cfg.num_envs,
+        cfg.max_env_steps,
+        dev,
+        run_dir,
+    )
+    r = _train.train(
+        cfg,
+        run_dir=run_dir,
+        motions=motions,
+        init=init,
+        resume=resume is not None,
+        device=dev,
+        seed=seed,
+        time_limit_s=time_limit_s,
+    )
+    print(
+        f"trained {r.iterations} PPO iterations = {r.env_steps} env steps ({r.wall_s:.1f} s training, "
+        f"{r.steps_per_s:,.0f} env steps/s this call: collection {r.collect_s:.1f} s, update {r.learn_s:.1f} s)\n"
+        f"checkpoint: {r.checkpoint}"
+    )
+
+
+def eval(  # noqa: A001 (the subcommand's name)
+    checkpoint: Path,
+    motions: Path | None = None,
+    num_envs: int = 256,
+    horizon_s: float | None = None,
+    seed: int = 0,
+    device: str | None = None,
+    out: Path | None = None,
+    record: Path | None = None,
+    record_envs: int = 4,
+) -> None:
+    """Evaluate a checkpoint on the fixed, seeded goal schedule; print the metrics table (and write CSV/JSON).
+
+    Args:
+        checkpoint: A training checkpoint (model_<it>.pt).
+        motions: Motion library .npz, when the checkpoint's prior reads one.
+        num_envs: Envs running the schedule.
+        horizon_s: Episode horizon [s] (default: the training episode length).
+        seed: Seed of the schedule and the initial states.
+        device: `cpu`, `cuda:0`, ... (default: CUDA when present).
+        out: CSV of the table (default: next to the checkpoint, eval.csv); a .json summary goes beside it.
+        record: Also write a rollout .npz (qpos, body poses, goals, actions at 50 Hz) of the first envs.
+        record_envs: Envs in the rollout.
+    """
+    from warploco.rl import evaluate as _eval
+    from warploco.warp_setup import resolve_device
+
+    if num_envs < 1:
+        raise ValueError(f"--num-envs must be >= 1, got {num_envs}")
+    out = out or Path(checkpoint).with_name("eval.csv")
+    r = _eval.evaluate(
+        checkpoint,
+        num_envs=num_envs,
+        horizon_s=horizon_s,
+        seed=seed,
+        device=resolve_device(device),
+        motions=motions,
+        out_csv=out,
+        record=record,
+        record_envs=record_envs,
+    )
+    print(_eval.format_table(r.table))
+    print(f"walks on command (vel < 0.25 m/s, yaw < 0.3 rad/s, falls < 5 %, length >= 90 %): {r.walks_on_command}")
+    summary = out.with_suffix(".json")
+    summary.write_text(json.dumps({**_eval.result_dict(r), "checkpoint": str(checkpoint)}, indent=2))
+    log.info("wrote %s and %s%s", out, summary, f" and {r.rollout_path}" if r.rollout_path else "")
+
+
+COMMANDS: dict = {"train": train, "eval": eval}
 """Subcommand name -> function, merged into ``warploco.cli``."""

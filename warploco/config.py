@@ -58,6 +58,8 @@ class SimCfg:
     """Most line-search iterations of the constraint solver."""
     self_collisions: bool = False
     """Robot geoms collide with each other (robot-floor contacts are always on)."""
+    leg_collisions: bool = False
+    """With ``self_collisions`` off: the shins and feet of one leg still collide with the other leg's."""
     nconmax: int = 24
     """Contacts allocated per world."""
     njmax: int = 80
@@ -162,6 +164,43 @@ class RewardCfg:
     termination: float = 10.0
     """Penalty (subtracted once) when an episode ends by a fall or a non-finite state, not a time-out."""
 
+    # Shaping options (kernels/rewards.py: SHAPING_TERMS); all L2-type penalties except feet_air_time.
+    # Weight 0 (the default) turns a term off; the ``paper`` preset (warploco/rl/presets.py) sets them.
+    upright: RewardTermCfg = field(default_factory=lambda: RewardTermCfg(weight=0.0))
+    """Flat orientation: -w |g_xy|^2, g the projected gravity (Isaac Lab flat_orientation_l2)."""
+    base_height: RewardTermCfg = field(default_factory=lambda: RewardTermCfg(weight=0.0))
+    """-w (z - base_height_target)^2, z the pelvis height [m]."""
+    lin_vel_z: RewardTermCfg = field(default_factory=lambda: RewardTermCfg(weight=0.0))
+    """-w v_z^2, the vertical pelvis velocity [m/s]."""
+    ang_vel_xy: RewardTermCfg = field(default_factory=lambda: RewardTermCfg(weight=0.0))
+    """-w |omega_xy|^2, the pelvis roll/pitch rate [rad/s]."""
+    feet_air_time: RewardTermCfg = field(default_factory=lambda: RewardTermCfg(weight=0.0))
+    """+w min(single-stance phase time, air_time_threshold), only while the goal asks to move."""
+    foot_slip: RewardTermCfg = field(default_factory=lambda: RewardTermCfg(weight=0.0))
+    """-w sum over feet in contact of their horizontal speed [m/s]."""
+    joint_limits: RewardTermCfg = field(default_factory=lambda: RewardTermCfg(weight=0.0))
+    """-w sum over joints of the distance beyond the soft limits [rad] (``soft_limit_factor``)."""
+    torque: RewardTermCfg = field(default_factory=lambda: RewardTermCfg(weight=0.0))
+    """-w sum over joints of tau^2 [N^2 m^2]."""
+    joint_deviation: RewardTermCfg = field(default_factory=lambda: RewardTermCfg(weight=0.0))
+    """-w sum_j k_j |q_j - q_default_j| with k_j from ``deviation_hip/torso/arms`` (legs' pitch/knee/ankle: 0)."""
+    base_height_target: float = 1.0
+    """Target pelvis height [m] (the default pose stands at 1.034 m; gait bends the knees a little)."""
+    air_time_threshold: float = 0.5
+    """Cap of the feet-air-time term [s]."""
+    moving_threshold: float = 0.1
+    """The goal asks to move when |v*_xy| [m/s] or |yaw*| [rad/s] exceeds this (gates feet_air_time)."""
+    contact_max_dist: float = 0.0
+    """A foot touches the floor when one of its contacts has a distance below this [m]."""
+    soft_limit_factor: float = 0.9
+    """Soft joint limits: this fraction of each joint's range, centred (joint_limits term)."""
+    deviation_hip: float = 1.0
+    """Joint-deviation weight k_j of the hip yaw and roll joints."""
+    deviation_torso: float = 0.5
+    """Joint-deviation weight k_j of the torso joint."""
+    deviation_arms: float = 0.25
+    """Joint-deviation weight k_j of the 8 arm joints."""
+
 
 @dataclass(kw_only=True)
 class PriorCfg:
@@ -265,15 +304,25 @@ class EnvCfg:
             )
         if not self.control.action_clip > 0:
             raise ValueError("control.action_clip must be > 0")
-        for name in ("lin_vel", "yaw_rate", "hand_pos", "action", "action_rate", "prior"):
+        shaping = ("upright", "base_height", "lin_vel_z", "ang_vel_xy", "feet_air_time", "foot_slip")
+        shaping += ("joint_limits", "torque", "joint_deviation")
+        for name in ("lin_vel", "yaw_rate", "hand_pos", "action", "action_rate", "prior", *shaping):
             t: RewardTermCfg = getattr(self.rewards, name)
             if t.weight < 0:
                 raise ValueError(f"rewards.{name}.weight must be >= 0 (the term's kind gives its sign), got {t.weight}")
             if t.kind == RewardKind.EXP and not t.sigma > 0:
                 raise ValueError(f"rewards.{name}.sigma must be > 0 for an exp term, got {t.sigma}")
-        for name in ("action", "action_rate"):
+        for name in ("action", "action_rate", *shaping):
             if getattr(self.rewards, name).kind != RewardKind.L2:
                 raise ValueError(f"rewards.{name}.kind must be l2")
+        r = self.rewards
+        if not r.air_time_threshold > 0:
+            raise ValueError(f"rewards.air_time_threshold must be > 0 s, got {r.air_time_threshold}")
+        if not 0.0 < r.soft_limit_factor <= 1.0:
+            raise ValueError(f"rewards.soft_limit_factor must be in (0, 1], got {r.soft_limit_factor}")
+        for name in ("moving_threshold", "deviation_hip", "deviation_torso", "deviation_arms"):
+            if not getattr(r, name) >= 0:
+                raise ValueError(f"rewards.{name} must be >= 0, got {getattr(r, name)}")
         if not self.prior.sigma > 0:
             raise ValueError("prior.sigma must be > 0")
         if self.prior.max_frames < 1:
@@ -345,6 +394,8 @@ def _convert(tp, value, path: str):
         if not isinstance(value, (list, tuple)):
             raise ValueError(f"config {path}: expected a list, got {value!r}")
         args = typing.get_args(tp)
+        if len(args) == 2 and args[1] is Ellipsis:  # tuple[X, ...]: any length
+            return tuple(_convert(args[0], v, path) for v in value)
         if len(args) != len(value):
             raise ValueError(f"config {path}: expected {len(args)} values, got {len(value)}")
         return tuple(_convert(a, v, path) for a, v in zip(args, value, strict=True))

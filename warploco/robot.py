@@ -576,6 +576,10 @@ IMU_SITE = "imu"
 ROOT_BODY = "pelvis"
 TORSO_BODY = "torso_link"
 FLOOR_GEOM = "floor"
+FOOT_BODIES: tuple[str, str] = ("left_ankle_link", "right_ankle_link")
+"""Bodies whose geoms count as the feet (contacts, air time, slip)."""
+LEG_COLLISION_LINKS: tuple[str, str] = ("knee_link", "ankle_link")
+"""Per-side link suffixes that collide with the other leg when ``SpecOptions.leg_collisions`` is on."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -591,6 +595,9 @@ class SpecOptions:
     self_collisions: bool = True
     """Let robot geoms collide with each other (as the fact sheet does). Robot-floor contacts are
     always on."""
+    leg_collisions: bool = False
+    """With ``self_collisions`` off: still let the shins and feet (knee and ankle links) of one leg
+    collide with those of the other leg (crossing legs), and nothing else among robot geoms."""
     standing: bool = True
     """Place the root at the standing height over the floor (default pose, soles touching);
     otherwise at the fact sheet's 1.06 m."""
@@ -616,9 +623,16 @@ def build_spec(desc: RobotDescription = H1, options: SpecOptions = SpecOptions()
     # Robot geoms: contype 1 collides with the floor (contype 1, conaffinity 1). Without self
     # collisions robot geoms get contype 2 / conaffinity 1: (2&1)|(2&1) = 0 between robot geoms,
     # (2&1)|(1&1) = 1 with the floor.
+    # Leg collisions only: left shin/foot geoms get contype 2|4 / conaffinity 1|8, right ones
+    # 2|8 / 1|4: left-right pairs collide ((4&4)|(8&8)), same-side pairs and other robot geoms don't.
     contype, conaffinity = (1, 1) if options.self_collisions else (2, 1)
+    leg_bits = {}
+    if options.leg_collisions and not options.self_collisions:
+        for side, (ct, ca) in (("left", (2 | 4, 1 | 8)), ("right", (2 | 8, 1 | 4))):
+            for link in LEG_COLLISION_LINKS:
+                leg_bits[f"{side}_{link}"] = (ct, ca)
 
-    _add_robot(spec, desc, root_z=root_z, contype=contype, conaffinity=conaffinity)
+    _add_robot(spec, desc, root_z=root_z, contype=contype, conaffinity=conaffinity, body_bits=leg_bits)
 
     for a, b in (*desc.contact_excludes, *options.extra_excludes):
         spec.add_exclude(bodyname1=a, bodyname2=b)
@@ -634,9 +648,16 @@ def build_spec(desc: RobotDescription = H1, options: SpecOptions = SpecOptions()
     return spec
 
 
-def _add_robot(spec, desc: RobotDescription, *, root_z: float, contype: int, conaffinity: int) -> None:
-    """Add the bodies, joints, geoms and sites of ``desc`` to ``spec``, the root at height ``root_z`` [m]."""
+def _add_robot(
+    spec, desc: RobotDescription, *, root_z: float, contype: int, conaffinity: int, body_bits: dict | None = None
+) -> None:
+    """Add the bodies, joints, geoms and sites of ``desc`` to ``spec``, the root at height ``root_z`` [m].
+
+    ``body_bits`` maps a body name to the (contype, conaffinity) of its geoms, overriding the default.
+    """
     import mujoco
+
+    body_bits = body_bits or {}
 
     handles = {}
     for body in desc.bodies:
@@ -664,11 +685,12 @@ def _add_robot(spec, desc: RobotDescription, *, root_z: float, contype: int, con
                 damping=desc.joint_damping,
                 armature=desc.joint_armature,
             )
+        ct, ca = body_bits.get(body.name, (contype, conaffinity))
         for k, g in enumerate(body.geoms):
             kw = dict(
                 type=getattr(mujoco.mjtGeom, "mjGEOM_" + g.type.name),
-                contype=contype,
-                conaffinity=conaffinity,
+                contype=ct,
+                conaffinity=ca,
                 friction=list(desc.friction),
                 group=1,
                 rgba=list(body.rgba),

@@ -27,6 +27,7 @@ import torch
 from warploco import robot as robot_mod
 from warploco.envs.config import EnvCfg, from_dict
 from warploco.kernels import commands as k_cmd
+from warploco.kernels import contacts as k_con
 from warploco.kernels import control as k_ctrl
 from warploco.kernels import ground as k_ground
 from warploco.kernels import kinematics as k_kin
@@ -110,7 +111,10 @@ class H1GoalEnv:
 
     def _build_model(self) -> None:
         cfg, robot = self.cfg, self.robot
-        spec = robot_mod.build_spec(robot, robot_mod.SpecOptions(scene=True, self_collisions=cfg.sim.self_collisions))
+        options = robot_mod.SpecOptions(
+            scene=True, self_collisions=cfg.sim.self_collisions, leg_collisions=cfg.sim.leg_collisions
+        )
+        spec = robot_mod.build_spec(robot, options)
         mjm = spec.compile()
         mjm.opt.timestep = cfg.sim.dt
         mjm.opt.iterations = cfg.sim.solver_iterations
@@ -145,6 +149,10 @@ class H1GoalEnv:
         self.ee_site_ids = wp.array(np.asarray(site_ids, np.int32), dtype=wp.int32)
         self.ee_site_body = wp.array(np.asarray(mjm.site_bodyid[site_ids], np.int32), dtype=wp.int32)
         self.root_body = int(mjm.body(robot_mod.ROOT_BODY).id)
+        self.geom_foot = wp.array(k_con.foot_geom_map(mjm, robot_mod.FOOT_BODIES), dtype=wp.int32)
+        self.floor_geom = int(mjm.geom(robot_mod.FLOOR_GEOM).id)
+        soft_lo, soft_hi, dev_w = k_rew.shaping_joint_arrays(cfg.rewards, robot.joint_names, rng_lim)
+        self.soft_lower, self.soft_upper, self.deviation_weight = f32(soft_lo), f32(soft_hi), f32(dev_w)
 
     def _build_buffers(self, motion_lib) -> None:
         cfg, n = self.cfg, self.num_envs
@@ -191,6 +199,10 @@ class H1GoalEnv:
         self.episode_sums = z(n, nt)
         self.last_episode_sums = z(n, nt)
         self.errors = z(n, 3)
+        # Feet
+        self.foot_contact = z(n, 2, dtype=wp.bool)
+        self.feet_air_time = z(n, 2)
+        self.feet_contact_time = z(n, 2)
         # Goals
         self.command = z(n, k_cmd.COMMAND_DIM)
         self.command_timer = z(n)
@@ -206,6 +218,7 @@ class H1GoalEnv:
         self.command_params = k_cmd.command_params(cfg.commands, cfg.policy_dt)
         self.obs_params = k_obs.obs_params(cfg.observations)
         self.reward_params = k_rew.reward_params(cfg.rewards, cfg.policy_dt)
+        self.shaping_params = k_rew.shaping_params(cfg.rewards, cfg.policy_dt)
         self.term_params = k_term.termination_params(cfg.terminations, cfg.max_episode_length)
 
         # Motion library: prior frames, hand goals, reference states
@@ -261,6 +274,7 @@ class H1GoalEnv:
         self.time_out_t = t(self.time_out)
         self.reset_t = t(self.reset_buf)
         self.episode_length_t = t(self.episode_length)
+        self.errors_t = t(self.errors)
         self._action_in_t = t(self.action_in)
 
     def _warm_up_and_reset(self) -> None:
@@ -326,6 +340,38 @@ class H1GoalEnv:
             d.qpos, self.qpos_adr, self.ee_pos_h, cfg.prior.joint_weight, cfg.prior.ee_weight, self.prior_feat
         )
         k_prior.motion_prior(self.prior_feat, self.prior_library, cfg.prior.sigma, self.prior_phi)
+        k_con.foot_contacts(
+            self.geom_foot,
+            self.floor_geom,
+            cfg.rewards.contact_max_dist,
+            d.nacon,
+            d.contact.geom,
+            d.contact.worldid,
+            d.contact.dist,
+            self.foot_contact,
+        )
+        k_con.feet_timers(
+            cfg.policy_dt, self.foot_contact, self.episode_length, self.feet_air_time, self.feet_contact_time
+        )
+        k_rew.shaping_terms(
+            self.shaping_params,
+            self.qpos_adr,
+            self.default_q,
+            self.soft_lower,
+            self.soft_upper,
+            self.deviation_weight,
+            d.qpos,
+            d.qvel,
+            self.projected_gravity,
+            self.base_ang_vel_b,
+            self.command,
+            self.foot_contact,
+            self.feet_air_time,
+            self.feet_contact_time,
+            self.ee_vel_w,
+            d.ctrl,
+            self.reward_terms,
+        )
         k_rew.compute_rewards(
             self.reward_params,
             self.base_lin_vel_h,
@@ -529,6 +575,54 @@ class H1GoalEnv:
     def qvel(self) -> torch.Tensor:
         """MuJoCo qvel of every env (root angular velocity in the body frame). Shape: (num_envs, 25)."""
         return wp.to_torch(self.data.qvel)
+
+    # ------------------------------------------------------------------------------------------
+    # State (exact resume)
+
+    _DATA_STATE = ("qpos", "qvel", "qacc_warmstart", "ctrl", "act", "time")
+    """MuJoCo Warp ``Data`` fields that carry over from one step to the next."""
+    _ENV_STATE = (
+        "action",
+        "last_action",
+        "nonfinite_action_count",
+        "nonfinite_state_count",
+        "fall_count",
+        "episode_length",
+        "last_episode_length",
+        "episode_sums",
+        "last_episode_sums",
+        "command",
+        "command_timer",
+        "rng_state",
+        "feet_air_time",
+        "feet_contact_time",
+        "obs_policy",
+        "obs_critic",
+    )
+    """Env buffers that carry over (the observations too: they are what the policy acts on next)."""
+
+    def state_dict(self) -> dict:
+        """Copies (NumPy, host) of everything the next step depends on, for an exact resume."""
+        out = {f"data.{k}": getattr(self.data, k).numpy().copy() for k in self._DATA_STATE}
+        out.update({f"env.{k}": getattr(self, k).numpy().copy() for k in self._ENV_STATE})
+        out["curriculum_step"] = self.curriculum_step
+        return out
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore :meth:`state_dict` (same ``num_envs`` and config); ``ValueError`` naming a bad field."""
+        want = [f"data.{k}" for k in self._DATA_STATE] + [f"env.{k}" for k in self._ENV_STATE]
+        missing = [k for k in want if k not in state]
+        if missing:
+            raise ValueError(f"env state: missing fields {missing}")
+        with wp.ScopedDevice(self.device):
+            for key in want:
+                holder, name = (self.data, key[5:]) if key.startswith("data.") else (self, key[4:])
+                arr = getattr(holder, name)
+                value = np.asarray(state[key])
+                if value.shape != tuple(arr.shape):
+                    raise ValueError(f"env state {key}: shape {value.shape}, this env has {tuple(arr.shape)}")
+                arr.assign(value)
+        self.curriculum_step = int(state["curriculum_step"])
 
     def log_metrics(self) -> dict[str, float]:
         """Scalars for the training logs of the step just taken (host sync).

@@ -16,6 +16,9 @@ class PolicyCfg:
     activation: str = "elu"
     init_noise_std: float = 1.0
     """Initial action standard deviation of the Gaussian policy."""
+    noise_std_range: tuple[float, float] = (1e-3, 10.0)
+    """The action std is kept in log space and clamped to this range (never <= 0 or NaN:
+    :class:`warploco.rl.distribution.SafeGaussianDistribution`)."""
     obs_normalization: bool = True
     """Empirical observation normalisation (running mean/std) in both networks."""
 
@@ -50,13 +53,22 @@ class RunnerCfg:
     logger: str = "tensorboard"
     policy: PolicyCfg = field(default_factory=PolicyCfg)
     algorithm: PPOCfg = field(default_factory=PPOCfg)
-    check_for_nan: bool = True
+    check_for_nan: bool = False
+    """rsl-rl's per-step NaN check of observations/rewards (a host sync every step). Off: the env
+    already resets non-finite envs and counts them (``Env/nonfinite_states``)."""
 
 
 def to_rsl_rl(cfg: RunnerCfg) -> dict[str, Any]:
     """The ``train_cfg`` dict ``rsl_rl.runners.OnPolicyRunner`` expects (rsl-rl 5.x layout)."""
     p = cfg.policy
-    dist = {"class_name": "GaussianDistribution", "init_std": p.init_noise_std, "std_type": "scalar"}
+    from warploco.rl.distribution import CLASS_NAME
+
+    dist = {
+        "class_name": CLASS_NAME,
+        "init_std": p.init_noise_std,
+        "std_type": "log",
+        "std_range": list(p.noise_std_range),
+    }
     return {
         "num_steps_per_env": cfg.num_steps_per_env,
         "max_iterations": cfg.max_iterations,

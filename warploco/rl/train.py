@@ -1,0 +1,388 @@
+"""PPO training (stage 2): rsl-rl's ``OnPolicyRunner`` and PPO as shipped, on :class:`H1GoalEnv`.
+
+:func:`train` builds everything from a typed :class:`~warploco.rl.presets.TrainCfg` and writes a run
+folder::
+
+    RUN/config.json         the full config (preset, env, runner, sizes, seed, device, command line)
+    RUN/train.csv           one row per PPO iteration (:data:`CSV_COLUMNS`)
+    RUN/model_<it>.pt       checkpoints (atomic: temp file + rename), every ``save_interval``
+                            iterations and at the end; ``latest_checkpoint(RUN)`` finds the newest
+    RUN/events.*            TensorBoard logs (rsl-rl's table + our per-term rewards and errors)
+    RUN/report.json         summary of the last call (env steps, wall time, throughput)
+
+Checkpoints are rsl-rl's own (``actor_state_dict``, ``critic_state_dict``, ``optimizer_state_dict``,
+``iter``) plus ``infos["warploco"]`` (:mod:`warploco.rl.checkpoint`): metadata that lets a
+checkpoint be checked against the observation layout and robot it is loaded into, and the
+training state that makes ``--resume`` continue the run exactly (torch RNG states, the env's state
+and random streams, the logger's running sums, PPO's adaptive learning rate is in the optimizer).
+
+No host syncs in the collection loop apart from rsl-rl's own reward bookkeeping, which this runner
+replaces by device-side accumulation (one sync per iteration): rsl-rl's logger calls
+``nonzero().cpu()`` every step.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import logging
+import math
+import os
+import re
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from rsl_rl.runners import OnPolicyRunner
+
+from warploco.config import to_dict
+from warploco.envs.h1_goal import H1GoalEnv
+from warploco.envs.rsl_rl import RslRlVecEnv
+from warploco.rl import checkpoint as ckpt_mod
+from warploco.rl.config import to_rsl_rl
+from warploco.rl.presets import TrainCfg
+
+log = logging.getLogger(__name__)
+
+CSV_COLUMNS = (
+    "iteration",
+    "env_steps",
+    "wall_s",
+    "mean_return",
+    "mean_episode_length",
+    "lin_vel_error",
+    "yaw_rate_error",
+    "hand_pos_error",
+    "fall_rate",
+    "episodes",
+    "collect_s",
+    "learn_s",
+    "action_std",
+    "learning_rate",
+)
+"""Columns of ``train.csv``: PPO updates done, env steps so far, training wall time [s], mean return
+and length [steps] of the (up to 100) latest finished episodes, mean goal errors over the
+iteration's steps [m/s, rad/s, m], fraction of the iteration's finished episodes that fell, number
+of finished episodes, the iteration's collection and update times [s], mean action std, PPO lr."""
+
+
+@dataclass
+class TrainResult:
+    """What :func:`train` did."""
+
+    run_dir: Path
+    checkpoint: Path
+    iterations: int
+    """PPO updates in the run so far (all calls of a resumed run)."""
+    env_steps: int
+    wall_s: float
+    """Training wall time of the whole run so far [s]."""
+    steps_per_s: float
+    """Env steps per second of this call (collection + update)."""
+    collect_s: float
+    """Collection time of this call [s]."""
+    learn_s: float
+    """PPO update time of this call [s]."""
+
+
+class WarplocoRunner(OnPolicyRunner):
+    """``OnPolicyRunner`` with atomic checkpoints carrying warploco metadata and training state,
+    sync-free episode bookkeeping, a per-iteration CSV, and an action-std guard."""
+
+    def __init__(self, env: RslRlVecEnv, cfg: TrainCfg, log_dir: Path | None, device: str, meta: dict) -> None:
+        super().__init__(env, to_rsl_rl(cfg.runner), log_dir=str(log_dir) if log_dir else None, device=device)
+        self.wl_cfg = cfg
+        self.meta = meta
+        self.updates = 0
+        self.wall_s = 0.0
+        self.collect_s = 0.0  # this process's collection / update seconds
+        self.learn_s = 0.0
+        self.csv_path = Path(log_dir) / "train.csv" if log_dir else None
+        n = env.num_envs
+        dev = torch.device(device)
+        self._ret = torch.zeros(n, device=dev)
+        self._len = torch.zeros(n, device=dev)
+        self._done_ret: list[torch.Tensor] = []
+        self._done_len: list[torch.Tensor] = []
+        self._done_mask: list[torch.Tensor] = []
+        self._err_sum = torch.zeros(3, device=dev)
+        self._falls = torch.zeros((), device=dev)
+        self._steps_in_it = 0
+        self._t0 = None
+        self.logger.process_env_step = self._process_env_step  # sync-free replacement
+        self._rsl_log = self.logger.log
+        self.logger.log = self._log
+
+    # -- per step / per iteration bookkeeping ------------------------------------------------------
+
+    def _process_env_step(self, rewards, dones, extras, intrinsic_rewards=None) -> None:
+        if self.logger.writer is not None and "log" in extras:
+            self.logger.ep_extras.append(extras["log"])
+        done = dones > 0
+        self._ret += rewards
+        self._len += 1
+        self._done_ret.append(self._ret.clone())
+        self._done_len.append(self._len.clone())
+        self._done_mask.append(done)
+        self._ret.masked_fill_(done, 0.0)
+        self._len.masked_fill_(done, 0.0)
+        env = self.env.env
+        self._err_sum += env.errors_t.mean(dim=0)
+        self._falls += (env.terminated_t & done).sum()
+        self._steps_in_it += 1
+
+    def _log(self, **kw) -> None:
+        mask = torch.stack(self._done_mask)
+        rets, lens = torch.stack(self._done_ret)[mask], torch.stack(self._done_len)[mask]
+        n_done = int(mask.sum())  # the iteration's one host sync
+        self.logger.rewbuffer.extend(rets[-100:].tolist())
+        self.logger.lenbuffer.extend(lens[-100:].tolist())
+        errs = (self._err_sum / max(self._steps_in_it, 1)).tolist()
+        falls = float(self._falls)
+        self._done_ret.clear(), self._done_len.clear(), self._done_mask.clear()
+        self._err_sum.zero_(), self._falls.zero_()
+        self._steps_in_it = 0
+        self.alg.get_policy().distribution.repair_()  # std guard after the update
+        self._rsl_log(**kw)
+        self.updates += 1
+        self.wall_s += kw["collect_time"] + kw["learn_time"]
+        self.collect_s += kw["collect_time"]
+        self.learn_s += kw["learn_time"]
+        buf = self.logger
+        row = {
+            "iteration": self.updates,
+            "env_steps": self.updates * self.env.num_envs * self.cfg["num_steps_per_env"],
+            "wall_s": round(self.wall_s, 3),
+            "mean_return": sum(buf.rewbuffer) / len(buf.rewbuffer) if buf.rewbuffer else math.nan,
+            "mean_episode_length": sum(buf.lenbuffer) / len(buf.lenbuffer) if buf.lenbuffer else math.nan,
+            "lin_vel_error": errs[0],
+            "yaw_rate_error": errs[1],
+            "hand_pos_error": errs[2],
+            "fall_rate": falls / n_done if n_done else 0.0,
+            "episodes": n_done,
+            "collect_s": round(kw["collect_time"], 4),
+            "learn_s": round(kw["learn_time"], 4),
+            "action_std": float(kw["action_std"].mean()),
+            "learning_rate": kw["learning_rate"],
+        }
+        if self.csv_path is not None:
+            new = not self.csv_path.exists()
+            with open(self.csv_path, "a", newline="") as f:
+                w = csv.DictWriter(f, fieldnames=CSV_COLUMNS)
+                if new:
+                    w.writeheader()
+                w.writerow(row)
+        if self.logger.writer is not None:
+            for k in ("lin_vel_error", "yaw_rate_error", "hand_pos_error", "fall_rate"):
+                self.logger.writer.add_scalar(f"Goal/{k}", row[k], kw["it"])
+        self.last_row = row
+
+    # -- checkpoints -------------------------------------------------------------------------------
+
+    def save(self, path: str, infos: dict | None = None) -> None:
+        """Atomic rsl-rl checkpoint with ``infos["warploco"]`` = metadata + training state."""
+        path = str(Path(path).with_name(f"model_{self.updates}.pt"))  # named by PPO updates done
+        saved = self.alg.save()
+        saved["iter"] = self.current_learning_iteration
+        saved["infos"] = {**(infos or {}), "warploco": {**self.meta, "state": self.training_state()}}
+        ckpt_mod.atomic_torch_save(saved, Path(path))
+
+    def training_state(self) -> dict:
+        """Everything beyond the networks and optimizer that the next iteration depends on."""
+        cuda = torch.device(self.device).type == "cuda"
+        return {
+            "updates": self.updates,
+            "wall_s": self.wall_s,
+            "torch_rng": torch.get_rng_state(),
+            "cuda_rng": torch.cuda.get_rng_state(torch.device(self.device)) if cuda else None,
+            "env": self.env.env.state_dict(),
+            "vec_env_steps": self.env._steps,
+            "episode_return": self._ret.cpu(),
+            "episode_length": self._len.cpu(),
+            "rewbuffer": list(self.logger.rewbuffer),
+            "lenbuffer": list(self.logger.lenbuffer),
+        }
+
+    def load_training_state(self, state: dict) -> None:
+        self.updates = int(state["updates"])
+        self.wall_s = float(state["wall_s"])
+        torch.set_rng_state(state["torch_rng"])
+        if state.get("cuda_rng") is not None and torch.device(self.device).type == "cuda":
+            torch.cuda.set_rng_state(state["cuda_rng"], torch.device(self.device))
+        self.env.env.load_state_dict(state["env"])
+        self.env._steps = int(state["vec_env_steps"])
+        self._ret.copy_(state["episode_return"])
+        self._len.copy_(state["episode_length"])
+        self.logger.rewbuffer.extend(state["rewbuffer"])
+        self.logger.lenbuffer.extend(state["lenbuffer"])
+
+
+# ------------------------------------------------------------------------------------------------
+
+
+def build_env(cfg: TrainCfg, *, device: str, motion_lib=None) -> RslRlVecEnv:
+    """The env of a training run, wrapped for rsl-rl (``log_interval`` from the config)."""
+    return RslRlVecEnv(
+        H1GoalEnv(cfg.env, num_envs=cfg.num_envs, device=device, motion_lib=motion_lib),
+        log_interval=cfg.log_interval,
+    )
+
+
+def build_runner(
+    cfg: TrainCfg, vec_env: RslRlVecEnv, *, log_dir: Path | None, motions: Path | None = None
+) -> WarplocoRunner:
+    """A :class:`WarplocoRunner` on ``vec_env`` with the checkpoint metadata of ``cfg``."""
+    meta = ckpt_mod.make_meta(cfg, motions=motions)
+    return WarplocoRunner(vec_env, cfg, log_dir, str(vec_env.device), meta)
+
+
+def latest_checkpoint(run_dir: Path) -> Path:
+    """The newest ``model_<it>.pt`` of a run folder (by PPO updates stored in it, then iteration)."""
+    run_dir = Path(run_dir)
+    found = sorted(
+        (int(m.group(1)), p) for p in run_dir.glob("model_*.pt") if (m := re.fullmatch(r"model_(\d+)\.pt", p.name))
+    )
+    if not found:
+        raise FileNotFoundError(f"{run_dir}: no checkpoint (model_<iteration>.pt) to resume from")
+    return found[-1][1]
+
+
+def train(
+    cfg: TrainCfg,
+    *,
+    run_dir: Path,
+    motions: Path | None = None,
+    init: Path | None = None,
+    resume: bool = False,
+    device: str = "cpu",
+    seed: int = 0,
+    time_limit_s: float | None = None,
+    chunk_iterations: int | None = None,
+) -> TrainResult:
+    """Train (or continue training) a policy; see the module docstring for what ``run_dir`` holds.
+
+    Args:
+        cfg: The preset and its overrides (``cfg.max_env_steps`` is the run's total budget).
+        run_dir: Run folder (created; with ``resume``, the folder of the run to continue).
+        motions: Motion library (.npz) for the prior / hand goals / reference states.
+        init: Pretrained actor (``warploco pretrain``'s ``actor.pt``) to start from.
+        resume: Continue the run in ``run_dir`` from its newest checkpoint, exactly.
+        device: ``cpu`` or ``cuda:N``.
+        seed: Seed of torch and of the env's random streams.
+        time_limit_s: Stop (with a checkpoint) at the first chunk boundary after this many seconds.
+        chunk_iterations: Iterations per ``learn`` call between time checks and checkpoints
+            (default ``runner.save_interval``).
+    """
+    from warploco.imitation.motion_lib import MotionLibrary
+
+    run_dir = Path(run_dir)
+    if cfg.needs_motion_lib and motions is None and cfg.env.prior.reference == "library":
+        raise ValueError(f"preset {cfg.preset!r} needs a motion library (--motions lib.npz): its prior reads one")
+    if motions is not None and not Path(motions).is_file():
+        raise FileNotFoundError(f"--motions {motions}: no such file")
+    if init is not None and resume:
+        raise ValueError("--init and --resume exclude each other (a resumed run already holds its actor)")
+    start = None
+    if resume:
+        start = ckpt_mod.load_checkpoint(latest_checkpoint(run_dir), device="cpu")
+        ckpt_mod.check_compatible(start, cfg)
+    elif run_dir.exists() and any(run_dir.glob("model_*.pt")):
+        raise FileExistsError(f"{run_dir} already holds a run; use --resume to continue it or another --out")
+    lib = MotionLibrary.load(motions) if motions is not None else None
+    if lib is not None and cfg.env.prior.reference != "library":
+        cfg.env.prior.reference = "library"
+    cfg.env.seed = seed
+    torch.manual_seed(seed)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    vec_env = build_env(cfg, device=device, motion_lib=lib)
+    runner = build_runner(cfg, vec_env, log_dir=run_dir, motions=motions)
+    if start is not None:
+        runner.load(str(start.path), map_location=str(vec_env.device))
+        runner.load_training_state(start.state)
+        _truncate_csv(runner.csv_path, runner.updates)
+        log.info("resumed %s at %d PPO updates (%d env steps)", start.path, runner.updates, start.env_steps)
+    else:
+        info = {"motions": str(motions) if motions else None, "init": str(init) if init else None}
+        _write_json(run_dir / "config.json", {"train": _cfg_dict(cfg), "seed": seed, "device": device, **info})
+        if init is not None:
+            from warploco.rl.init import apply_pretrained_actor
+
+            apply_pretrained_actor(runner, init, init_std=cfg.init_std)
+    total = cfg.iterations_for_budget
+    chunk = chunk_iterations or cfg.runner.save_interval
+    t_start, u_start = time.perf_counter(), runner.updates
+    first = start is None
+    if first and init is not None and cfg.critic_warmup_iterations > 0:
+        _critic_warmup(runner, min(cfg.critic_warmup_iterations, total))
+        first = False
+    while runner.updates < total:
+        n = min(chunk, total - runner.updates)
+        runner.learn(n, init_at_random_ep_len=first)
+        first = False
+        if time_limit_s is not None and time.perf_counter() - t_start >= time_limit_s and runner.updates < total:
+            log.info("time limit %.0f s reached after %d updates; resume with --resume", time_limit_s, runner.updates)
+            break
+    wall_call = time.perf_counter() - t_start
+    path = Path(run_dir) / f"model_{runner.updates}.pt"
+    runner.save(str(path))  # the final state (learn's own final save wrote the same file)
+    steps_call = (runner.updates - u_start) * cfg.num_envs * cfg.runner.num_steps_per_env
+    result = TrainResult(
+        run_dir=run_dir,
+        checkpoint=path,
+        iterations=runner.updates,
+        env_steps=runner.updates * cfg.num_envs * cfg.runner.num_steps_per_env,
+        wall_s=runner.wall_s,
+        steps_per_s=steps_call / wall_call if wall_call > 0 else math.nan,
+        collect_s=runner.collect_s,
+        learn_s=runner.learn_s,
+    )
+    _write_json(
+        run_dir / "report.json",
+        {k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(result).items()},
+    )
+    return result
+
+
+def _critic_warmup(runner: WarplocoRunner, iterations: int) -> None:
+    """PPO iterations with the actor frozen (value function only)."""
+    actor = runner.alg.get_policy()
+    flags = [p.requires_grad for p in actor.parameters()]
+    for p in actor.parameters():
+        p.requires_grad_(False)
+    try:
+        runner.learn(iterations, init_at_random_ep_len=True)
+    finally:
+        for p, f in zip(actor.parameters(), flags, strict=True):
+            p.requires_grad_(f)
+
+
+def _truncate_csv(path: Path | None, updates: int) -> None:
+    """Drop CSV rows past the checkpoint (a job that died after its last checkpoint)."""
+    if path is None or not path.exists():
+        return
+    rows = list(csv.DictReader(open(path)))
+    keep = [r for r in rows if int(r["iteration"]) <= updates]
+    tmp = path.with_suffix(".csv.tmp")
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=CSV_COLUMNS)
+        w.writeheader()
+        w.writerows(keep)
+    os.replace(tmp, path)
+
+
+def _cfg_dict(cfg: TrainCfg) -> dict:
+    return {
+        "preset": cfg.preset,
+        "env": to_dict(cfg.env),
+        "runner": to_dict(cfg.runner),
+        **{k: getattr(cfg, k) for k in ("num_envs", "max_env_steps", "needs_motion_lib", "log_interval", "init_std")},
+        "critic_warmup_iterations": cfg.critic_warmup_iterations,
+    }
+
+
+def _write_json(path: Path, data: dict) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2, default=str))
+    os.replace(tmp, path)
