@@ -81,22 +81,26 @@ def synth(out: Path, seed: int = 0) -> None:
 def retarget(
     amass_root: Path,
     out: Path,
-    clips: list[str] = ["**/*_poses.npz", "**/*_stageii.npz"],  # noqa: B006 (tyro default)
+    clips: list[str] = ["**/*_poses.npz", "**/*_stageii.npz", "**/*.bvh"],  # noqa: B006 (tyro default)
     device: str | None = None,
     strict: bool = False,
     body_model: Path | None = None,
+    rig: str | None = None,
 ) -> None:
-    """Retarget AMASS clips to the H1: write the motion library OUT (.npz) and OUT's .report.json,
-    and print the per-clip quality table.
+    """Retarget AMASS clips and BVH files to the H1: write the motion library OUT (.npz) and OUT's
+    .report.json, and print the per-clip quality table.
 
     Args:
-        amass_root: AMASS root folder.
+        amass_root: Root folder of the clips (AMASS root; absolute globs may point elsewhere).
         out: Motion library file to write (.npz); the report goes next to it (lib.report.json).
-        clips: Clip files relative to the root: globs and/or list files (one path or glob per line).
+        clips: Clip files relative to the root: globs and/or list files (one path or glob per line);
+            AMASS .npz and .bvh are told apart by extension and may be mixed.
         device: `cpu`, `cuda:0`, ... (default: CUDA when present, else CPU).
         strict: Fail on the first bad clip instead of skipping it.
         body_model: SMPL-H / SMPL-X body-model .npz (J_regressor, v_template, shapedirs) for each
-            clip's exact skeleton (default: the neutral mean-shape skeleton).
+            AMASS clip's exact skeleton (default: the neutral mean-shape skeleton).
+        rig: BVH rig for every .bvh: `cmu_cgspeed`, `cmu_3dsmax`, `lafan1` or a JSON / TOML mapping
+            file (unit, up, [joints] SMPL joint -> BVH joint); default: detected from the joint names.
     """
     from warploco.imitation import amass, quality
     from warploco.imitation import retarget as _retarget
@@ -108,7 +112,7 @@ def retarget(
     try:
         paths = amass.select_clips(amass_root, clips)
         result = _retarget.retarget_files(
-            paths, amass_root=amass_root, device=device, strict=strict, body_model=body_model
+            paths, amass_root=amass_root, device=device, strict=strict, body_model=body_model, rig=rig
         )
     except (ValueError, RuntimeError) as exc:  # bad inputs (ClipError, BodyModelError are ValueErrors)
         log.error("%s", exc)

@@ -32,6 +32,9 @@ log = logging.getLogger(__name__)
 FORMATS = ("smplh", "smplx")
 """Supported file formats."""
 
+CLIP_SUFFIXES = (".npz", ".bvh")
+"""Clip file extensions (AMASS archives, BVH); any other existing file given as a clip is a list file."""
+
 _FPS_KEY = {"smplh": "mocap_framerate", "smplx": "mocap_frame_rate"}
 
 
@@ -315,7 +318,7 @@ def _patterns(clips: list[str] | str | Path) -> list[str]:
     out: list[str] = []
     for item in items:
         p = Path(item)
-        if p.suffix != ".npz" and p.is_file():  # a list file: one relative path or glob per line
+        if p.suffix.lower() not in CLIP_SUFFIXES and p.is_file():  # a list file: one path or glob per line
             for line in p.read_text().splitlines():
                 line = line.split("#", 1)[0].strip()
                 if line:
@@ -326,13 +329,14 @@ def _patterns(clips: list[str] | str | Path) -> list[str]:
 
 
 def select_clips(amass_root: str | Path, clips: list[str] | str | Path) -> list[Path]:
-    """Clip files under ``amass_root`` selected by globs or list files.
+    """Clip files (AMASS ``.npz``, ``.bvh``) under ``amass_root`` selected by globs or list files.
 
     Args:
         amass_root: the AMASS root folder (e.g. the one holding ``CMU/``).
-        clips: a glob relative to the root (``CMU/07/07_01_poses.npz``, ``CMU/**/*_poses.npz``;
-            ``**`` spans folders), a list of such globs, or the path of a list file (any existing
-            file not ending in ``.npz``) with one relative path or glob per line, ``#`` comments.
+        clips: a glob relative to the root (``CMU/07/07_01_poses.npz``, ``CMU/**/*_poses.npz``,
+            ``cmu/*.bvh``; ``**`` spans folders; absolute globs are kept), a list of such globs, or
+            the path of a list file (any existing file not ending in :data:`CLIP_SUFFIXES`) with one
+            relative path or glob per line, ``#`` comments.
 
     Returns: matching files, in pattern order, sorted within a pattern, without duplicates.
 

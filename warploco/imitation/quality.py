@@ -81,14 +81,37 @@ def horizontal_speed(points: np.ndarray, fps: float) -> np.ndarray:
 def stance_mask(
     points: np.ndarray, fps: float, *, height: float = STANCE_HEIGHT, speed: float = STANCE_SPEED
 ) -> np.ndarray:
-    """Contact frames of each point (T, F) bool: less than ``height`` [m] above its lowest position
-    and slower than ``speed`` [m/s] horizontally.
+    """Contact frames of each point (T, F) bool: slower than ``speed`` [m/s] horizontally and less
+    than ``height`` [m] above the point's floor level (:func:`floor_level`).
 
     Args:
         points: (T, F, 3) world positions [m], z up.
         fps: frame rate [Hz].
     """
-    return (points[..., 2] - points[..., 2].min(axis=0) < height) & (horizontal_speed(points, fps) < speed)
+    slow = horizontal_speed(points, fps) < speed
+    return slow & (points[..., 2] - floor_level(points[..., 2], slow, fps) < height)
+
+
+FLOOR_WINDOW = 1.0
+"""Half-width [s] of the running floor level of a foot point (:func:`floor_level`)."""
+
+
+def floor_level(z: np.ndarray, slow: np.ndarray, fps: float, *, window: float = FLOOR_WINDOW) -> np.ndarray:
+    """Floor level under each point per frame (T, F) [m]: the lowest height of the point over its slow
+    frames within +-``window`` seconds, never above the frame's own height.
+
+    Real capture is not flat: the joint of a planted foot sits a few cm higher or lower from step to
+    step (foot roll, marker placement, a sloped or drifting floor calibration), and one deep pose (a
+    kneel pressing the toes down) would otherwise set a clip-wide minimum that leaves every other
+    stance above the threshold. A running floor follows such drift; the synthetic set's exact floor
+    is unchanged. Args: ``z`` (T, F) heights [m], ``slow`` (T, F) bool, ``fps`` [Hz].
+    """
+    big = np.where(slow, z, np.inf)
+    r = max(int(round(window * fps)), 1)
+    pad = np.pad(big, ((r, r), (0, 0)), mode="edge")
+    low = np.lib.stride_tricks.sliding_window_view(pad, 2 * r + 1, axis=0).min(axis=-1)
+    low = np.where(np.isfinite(low), low, z.min(axis=0, keepdims=True))
+    return np.minimum(low, z)
 
 
 def foot_skate(foot_pos: np.ndarray, fps: float, stance: np.ndarray) -> float:
@@ -200,6 +223,10 @@ def clip_metrics(
     fps: float,
     joint_range: np.ndarray,
     point_names: Sequence[str],
+    root_pos: np.ndarray | None = None,
+    root_quat: np.ndarray | None = None,
+    source_root_pos: np.ndarray | None = None,
+    source_root_quat: np.ndarray | None = None,
 ) -> dict[str, float]:
     """Quality of one retargeted clip (the metrics of the module docstring).
 
@@ -215,10 +242,16 @@ def clip_metrics(
         fps: frame rate [Hz].
         joint_range: (19, 2) joint limits [rad].
         point_names: (K,) key point names (must include :data:`ROBOT_FOOT_POINTS`).
+        root_pos, root_quat: (T, 3) [m], (T, 4) (w, x, y, z): the robot's root (pelvis) path.
+        source_root_pos, source_root_quat: the scaled source pelvis path [m] (same grounding shift)
+            and the source pelvis orientation in the robot's convention (x forward, z up).
+            The four together (or none) add ``root_path_err`` [m] and ``heading_err`` [deg].
 
     Returns: ``kp_err_mean``, ``kp_err_max``, ``kp_err_human_mean``, ``kp_err_human_max`` [m],
     ``limit_violations`` [count], ``limit_violation_max`` [rad], ``foot_skate``,
-    ``source_foot_skate`` [m/s], ``penetration`` [m].
+    ``source_foot_skate`` [m/s], ``penetration`` [m], and (given the roots) ``root_path_err`` [m]
+    (mean distance of the robot's root to the scaled source pelvis) and ``heading_err`` [deg]
+    (mean absolute difference of the two headings, the yaw of the forward axis).
     """
     err = np.linalg.norm(points - targets, axis=-1)
     has_human = np.all(np.isfinite(human_targets), axis=(0, 2))
@@ -230,7 +263,18 @@ def clip_metrics(
     feet = [names.index(n) for foot in ROBOT_FOOT_POINTS for n in foot]
     per_point = np.repeat(stance, [len(foot) for foot in ROBOT_FOOT_POINTS], axis=1)  # each point: its foot's stance
     contact = foot_contacts(per_point, targets[:, feet])
+    roots = (root_pos, root_quat, source_root_pos, source_root_quat)
+    extra = {}
+    if any(r is not None for r in roots):
+        if any(r is None for r in roots):
+            raise ValueError("clip_metrics: give all of root_pos, root_quat, source_root_pos, source_root_quat or none")
+        dyaw = np.angle(np.exp(1j * (heading(root_quat) - heading(source_root_quat))))
+        extra = {
+            "root_path_err": float(np.linalg.norm(root_pos - source_root_pos, axis=-1).mean()),
+            "heading_err": float(np.rad2deg(np.abs(dyaw)).mean()),
+        }
     return {
+        **extra,
         "kp_err_mean": float(err.mean()),
         "kp_err_max": float(err.max()),
         "kp_err_human_mean": float(err_h.mean()),
@@ -241,6 +285,12 @@ def clip_metrics(
         "source_foot_skate": foot_skate(source_feet_pos, fps, stance),
         "penetration": float(max(0.0, -lowest.min())),
     }
+
+
+def heading(quat: np.ndarray) -> np.ndarray:
+    """Yaw [rad] of the forward (+x) axis of orientations (..., 4) (w, x, y, z), z up. Shape (...,)."""
+    fwd = rot.quat_rotate(quat, np.broadcast_to([1.0, 0.0, 0.0], quat.shape[:-1] + (3,)))
+    return np.arctan2(fwd[..., 1], fwd[..., 0])
 
 
 def summarize(clips: Sequence[dict]) -> dict:
@@ -266,6 +316,7 @@ def summarize(clips: Sequence[dict]) -> dict:
         "foot_skate": avg("foot_skate"),
         "source_foot_skate": avg("source_foot_skate"),
         "penetration": top("penetration"),
+        **{k: avg(k) for k in ("root_path_err", "heading_err") if all(k in c for c in clips)},
     }
 
 
@@ -282,6 +333,8 @@ _COLUMNS = (
     ("skate [m/s]", "foot_skate", "{:.4f}"),
     ("src skate [m/s]", "source_foot_skate", "{:.4f}"),
     ("penetr. [m]", "penetration", "{:.4f}"),
+    ("root err [m]", "root_path_err", "{:.4f}"),
+    ("heading err [deg]", "heading_err", "{:.2f}"),
 )
 """Table columns: header, report key, format."""
 
@@ -291,7 +344,7 @@ def format_table(report: dict) -> str:
     throughput) as text. ``report``: ``retarget.RetargetResult.report``."""
     rows = [[c[0] for c in _COLUMNS]]
     for clip in report.get("clips", []):
-        rows.append([fmt.format(clip[key]) for _, key, fmt in _COLUMNS])
+        rows.append([fmt.format(clip[key]) if key in clip else "" for _, key, fmt in _COLUMNS])
     if "summary" in report and report["clips"]:
         s = {**report["summary"], "name": "ALL"}
         rows.append([fmt.format(s[key]) if key in s else "" for _, key, fmt in _COLUMNS])

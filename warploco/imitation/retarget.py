@@ -125,6 +125,12 @@ class RetargetConfig:
     """Contact: SMPL ball of the foot less than this above its lowest point in the clip [m] ..."""
     stance_speed: float = quality.STANCE_SPEED
     """... and slower than this horizontally [m/s]."""
+    stance_lock_z: float = 1.0
+    """Share of the vertical stance lock (ball to the ground) applied."""
+    stance_lock_xy: float = 1.0
+    """Share of the horizontal stance lock applied."""
+    max_foot_pitch: float = math.radians(20.0)
+    """Largest flat-foot pitch correction of a clip's ankles [rad] (:func:`foot_pitch_offset`)."""
     stance_weight: float = 10.0
     """Weight multiplier of a locked stance ball."""
     body_follows_feet_xy: float = 1.0
@@ -223,7 +229,12 @@ def build_targets(
     kps = config.keypoints
     index = {k.name: i for i, k in enumerate(kps)}
     n = motion.num_frames
-    jrot = motion.joint_rot
+    stance = quality.source_stance(motion, height=config.stance_height, speed=config.stance_speed)
+    jrot = motion.joint_rot.copy()
+    for f, side in enumerate(("left", "right")):
+        a = JOINT_INDEX[f"{side}_ankle"]
+        pitch = foot_pitch_offset(motion, side, stance[:, f], config.max_foot_pitch)
+        jrot[:, a] = rot.quat_mul(jrot[:, a], rot.axis_angle_to_quat(np.array([-pitch, 0.0, 0.0])))
     pelvis = motion.joint_pos[:, JOINT_INDEX["pelvis"]]
     pelvis_path = pelvis[:1] + scale * (pelvis - pelvis[:1])  # the path scaled about its start ...
     pelvis_path[:, 2] = scale * pelvis[:, 2]  # ... and about the floor
@@ -244,7 +255,6 @@ def build_targets(
 
     # Contacts from the source's balls of the feet; ground the stance balls, lock them.
     balls = [index[f"{s}_ball"] for s in ("left", "right")]
-    stance = quality.source_stance(motion, height=config.stance_height, speed=config.stance_speed)
     ground = robot.FOOT_CAPSULE_RADIUS
     bz = tgt[:, balls, 2]
     dz = ground - (np.median(bz[stance]) if stance.any() else bz.min())
@@ -259,6 +269,8 @@ def build_targets(
     for f in range(2):
         for s0, s1 in _runs(stance[:, f]):
             corr[f, s0:s1] = np.array([*tgt[s0:s1, balls[f], :2].mean(axis=0), ground]) - tgt[s0:s1, balls[f]]
+            corr[f, s0:s1, 2] *= config.stance_lock_z
+            corr[f, s0:s1, :2] *= config.stance_lock_xy
         weights[stance[:, f], balls[f]] *= config.stance_weight
     if stance.any():
         any_st = stance.any(axis=1)
@@ -275,6 +287,28 @@ def build_targets(
                 tgt[:, [index[f"{side}_{x}"] for x in ("ankle", "foot", "ball")]] += rel[:, None]
     root_quat = rot.quat_mul(jrot[:, JOINT_INDEX["pelvis"]], rot.matrix_to_quat(SMPL_TO_ROBOT.T))
     return Targets(pos=tgt, weight=weights, root_quat=rot.quat_continuous(root_quat), stance=stance, human_pos=human)
+
+
+def foot_pitch_offset(motion: HumanMotion, side: str, stance: np.ndarray, limit: float) -> float:
+    """How much steeper [rad] (toe down) the source's ankle -> ball bone is on its stance frames (median)
+    than in the SMPL rest pose, clipped to +-``limit``; 0 without stance frames.
+
+    Where a skeleton puts the ankle centre and the ball joint sets the angle of that bone on a flat
+    foot: 24.5 deg below horizontal in the SMPL rest pose, 10-35 deg in CMU captures. Taken as is, a
+    flatter bone tilts the H1's sole toe-up (heel into the floor, the whole body then lifted) and a
+    steeper one toe-down. The offset is removed from the ankle's rotation (about its lateral axis),
+    so that the source's planted foot is the H1's flat foot (0 on the synthetic set by construction).
+    """
+    if not stance.any():
+        return 0.0
+    a, b = JOINT_INDEX[f"{side}_ankle"], JOINT_INDEX[f"{side}_foot"]
+
+    def elevation(v: np.ndarray) -> np.ndarray:
+        return np.arctan2(-v[..., 2], np.linalg.norm(v[..., :2], axis=-1))
+
+    bone = motion.joint_pos[stance, b] - motion.joint_pos[stance, a]
+    r = rest_pose_positions(Skeleton.neutral())
+    return float(np.clip(np.median(elevation(bone)) - elevation(r[b] - r[a]), -limit, limit))
 
 
 def _interp_gaps(x: np.ndarray, known: np.ndarray) -> np.ndarray:
@@ -312,6 +346,7 @@ class _Clip:
     motion: HumanMotion
     scale: float
     targets: Targets
+    info: dict = field(default_factory=dict)
 
 
 def _prepare(motion: HumanMotion, skeleton: Skeleton, robot_rest: np.ndarray, config: RetargetConfig) -> _Clip:
@@ -367,6 +402,19 @@ def _retarget_batch(clips: list[_Clip], model, geoms: quality.RobotGeoms, config
     rp, rq, q = _solve(
         solver, arrays, (tgt[:, 0], rq0, qdef), qdef, np.full(model.njoint, config.reg_default), config.iterations
     )
+    # Ground the targets where the first pass's H1 would go through the floor (e.g. a heel lower
+    # than the robot's sole allows): the whole frame's targets move up, smoothly, before the second
+    # pass, instead of lifting the solution afterwards (which would leave that lift as error).
+    low1 = geoms.lowest(*fk.fk_numpy(model, np.concatenate([rp, rq, q], axis=1))[:2])
+    for c, s in zip(clips, sl, strict=True):
+        up = np.maximum(-low1[s], 0.0)
+        up = np.maximum(up, smooth(up, 2.0 * max(config.smooth_sigma, 1.0)))
+        tgt[s, :, 2] += up[:, None]
+        rp[s, 2] += up
+        human = c.targets.human_pos.copy()
+        human[..., 2] += up[:, None]
+        c.targets = c.targets._replace(pos=tgt[s], human_pos=human)
+    arrays["targets"] = wp.array(tgt.astype(np.float32), dtype=wp.vec3, device=dev)
     for s in sl:  # temporal smoothing, then a second pass warm-started from (and pulled toward) it
         rp[s] = smooth(rp[s], config.smooth_sigma)
         rq[s] = rot.quat_normalize(smooth(rot.quat_continuous(rq[s]), config.smooth_sigma))
@@ -388,7 +436,8 @@ def _retarget_batch(clips: list[_Clip], model, geoms: quality.RobotGeoms, config
         m = quality.clip_metrics(
             q=q[s], points=pts, targets=c.targets.pos, human_targets=c.targets.human_pos, stance=c.targets.stance,
             source_feet_pos=quality.source_feet(c.motion), lowest=low[s] + lift, fps=c.motion.fps,
-            joint_range=model.joint_range, point_names=model.point_names,
+            joint_range=model.joint_range, point_names=model.point_names, root_pos=root_pos, root_quat=rq[s],
+            source_root_pos=c.targets.human_pos[:, 0], source_root_quat=c.targets.root_quat,
         )  # fmt: skip
         if not np.all(np.isfinite(pts)):
             m = None
@@ -404,6 +453,7 @@ def retarget_motions(
     device: str | None = None,
     strict: bool = False,
     skipped: Sequence[tuple[str, str]] = (),
+    clip_info: Sequence[dict] | None = None,
 ) -> RetargetResult:
     """Retarget human motions to the H1 (all frames batched). A clip that fails is skipped and
     reported in ``report["skipped"]`` (raised instead if ``strict``).
@@ -413,6 +463,7 @@ def retarget_motions(
         skeletons: the rest skeleton of each clip (default: the neutral SMPL skeleton).
         device: Warp device (``cpu``, ``cuda:0``; default CUDA when present).
         skipped: (source, error) pairs of clips already dropped upstream (loading), for the report.
+        clip_info: per clip, extra report fields (e.g. ``{"format": "bvh", "rig": "cmu_cgspeed"}``).
 
     Returns: the library (None if no clip survived) and the report dict (printable by
     :func:`warploco.imitation.quality.format_table`).
@@ -436,9 +487,11 @@ def retarget_motions(
     report = {"device": device, "skipped": [{"source": s, "error": e} for s, e in skipped], "clips": []}
     t_start = time.perf_counter()
     prepared = []
-    for motion, skel in zip(motions, skeletons, strict=True):
+    infos = list(clip_info) if clip_info is not None else [{}] * len(motions)
+    for motion, skel, extra in zip(motions, skeletons, infos, strict=True):
         try:
             prepared.append(_prepare(motion, skel, robot_rest, config))
+            prepared[-1].info = dict(extra)
         except Exception as exc:
             if strict:
                 raise
@@ -458,7 +511,7 @@ def retarget_motions(
                 raise RuntimeError(msg)
             report["skipped"].append({"source": clip.motion.source, "error": msg})
             continue
-        info = {"name": clip.motion.name, "source": clip.motion.source, "frames": clip.motion.num_frames}
+        info = {"name": clip.motion.name, "source": clip.motion.source, **clip.info, "frames": clip.motion.num_frames}
         m = {**info, "scale": clip.scale, **m}
         report["clips"].append(m)
         kept.append((clip, rp, rq, q))
@@ -466,6 +519,7 @@ def retarget_motions(
     if kept:
         keys = ("kp_err_mean", "kp_err_max", "kp_err_human_mean", "kp_err_human_max", "limit_violations")
         keys += ("limit_violation_max", "foot_skate", "source_foot_skate", "penetration", "scale")
+        keys += ("root_path_err", "heading_err")
         library = MotionLibrary.from_trajectories(
             fps=fps.pop(),
             clip_names=[c.motion.name for c, *_ in kept],
@@ -517,33 +571,46 @@ def retarget_files(
     strict: bool = False,
     body_model: str | Path | None = None,
     fps: float = 50.0,
+    rig: str | Path | None = None,
 ) -> RetargetResult:
-    """Load AMASS clips (resampled to ``fps``), compute their joint trajectories, retarget them.
+    """Load AMASS clips and BVH files (by extension; resampled to ``fps``), compute their joint
+    trajectories, retarget them. The report records each clip's ``format`` (``smplh`` / ``smplx`` /
+    ``bvh``) and ``rig`` (``smpl`` or the BVH rig).
 
     Args:
-        paths: clip files (e.g. from :func:`warploco.imitation.amass.select_clips`).
+        paths: clip files (e.g. from :func:`warploco.imitation.amass.select_clips`): AMASS ``.npz``, ``.bvh``.
         amass_root: root folder (names the clips).
-        body_model: SMPL-H / SMPL-X body-model ``.npz``: each clip's exact skeleton for its betas
+        body_model: SMPL-H / SMPL-X body-model ``.npz``: each AMASS clip's exact skeleton for its betas
             (default: the neutral skeleton). The scale is then fitted per clip.
+        rig: BVH rig for every ``.bvh`` (a built-in name or a mapping file, :func:`warploco.imitation.bvh.load_rig`);
+            default: detected per file from its joint names.
 
     Raises:
         ValueError: empty ``paths``, an unusable body model, or no clip could be loaded.
     """
     from tqdm import tqdm
 
-    from warploco.imitation import amass, smpl
+    from warploco.imitation import amass, bvh, smpl
 
     if not paths:
         raise ValueError("retarget_files: empty clip list")
     if body_model is not None:
         smpl.Skeleton.from_body_model(body_model)  # fail early (and once) on a bad file
-    motions, skeletons, skipped = [], [], []
+    if rig is not None and not any(str(rig) == r.name for r in bvh.BUILTIN_RIGS):
+        rig = bvh.load_rig(rig)  # fail early on a bad mapping file
+    motions, skeletons, skipped, info = [], [], [], []
     for p in tqdm(paths, desc="load clips", unit="clip"):
         try:
-            clip = amass.load_clip(p, fps=fps, root=amass_root)
-            skel = smpl.Skeleton.from_body_model(body_model, clip.betas) if body_model else smpl.Skeleton.neutral()
-            motions.append(smpl.motion_from_clip(clip, skel))
+            if Path(p).suffix.lower() == ".bvh":
+                b = bvh.load_motion(p, fps=fps, rig=rig, root=amass_root)
+                motion, skel, meta = b.motion, b.skeleton, {"format": "bvh", "rig": b.rig}
+            else:
+                clip = amass.load_clip(p, fps=fps, root=amass_root)
+                skel = smpl.Skeleton.from_body_model(body_model, clip.betas) if body_model else smpl.Skeleton.neutral()
+                motion, meta = smpl.motion_from_clip(clip, skel), {"format": clip.format, "rig": "smpl"}
+            motions.append(motion)
             skeletons.append(skel)
+            info.append(meta)
         except Exception as exc:
             if strict:
                 raise
@@ -551,4 +618,6 @@ def retarget_files(
             skipped.append((str(p), str(exc)))
     if not motions:
         raise ValueError(f"retarget_files: none of the {len(paths)} clips could be loaded: {skipped[0][1]}")
-    return retarget_motions(motions, skeletons=skeletons, config=config, device=device, strict=strict, skipped=skipped)
+    return retarget_motions(
+        motions, skeletons=skeletons, config=config, device=device, strict=strict, skipped=skipped, clip_info=info
+    )
