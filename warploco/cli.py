@@ -141,6 +141,10 @@ def bench(
         blocks: Alternating env/raw blocks; the median block counts.
         out: JSON file for the full results.
     """
+    if reps < 1 or blocks < 1:
+        raise ValueError(f"--reps and --blocks must be >= 1, got {reps} and {blocks}")
+    if num_envs is not None and any(n < 1 for n in num_envs):
+        raise ValueError(f"num_envs (--num-envs) must be > 0, got {num_envs}")
     from warploco.envs import bench as _bench
 
     _bench.run(num_envs, device, out, reps=reps, blocks=blocks)
