@@ -101,8 +101,8 @@ class Bvh:
         """First motion column of each joint's channels. Shape: (J,)."""
         return list(np.cumsum([0] + [len(c) for c in self.channels[:-1]]))
 
-    def to_text(self) -> str:
-        """The file as BVH text (tabs, ``%.6f``), e.g. to write test clips."""
+    def to_text(self, digits: int = 6) -> str:
+        """The file as BVH text (tabs, ``digits`` decimals), e.g. to write test clips."""
         out = ["HIERARCHY"]
         children = {i: [j for j in range(len(self.names)) if self.parents[j] == i] for i in range(len(self.names))}
 
@@ -110,19 +110,19 @@ class Bvh:
             pad = "\t" * depth
             out.append(f"{pad}{'ROOT' if self.parents[j] < 0 else 'JOINT'} {self.names[j]}")
             out.append(pad + "{")
-            out.append(pad + "\tOFFSET " + " ".join(f"{v:.6f}" for v in self.offsets[j]))
+            out.append(pad + "\tOFFSET " + " ".join(f"{v:.{digits}f}" for v in self.offsets[j]))
             out.append(pad + f"\tCHANNELS {len(self.channels[j])} " + " ".join(self.channels[j]))
             for c in children[j]:
                 emit(c, depth + 1)
             if j in self.end_sites:
                 out.extend([pad + "\tEnd Site", pad + "\t{"])
-                out.append(pad + "\t\tOFFSET " + " ".join(f"{v:.6f}" for v in self.end_sites[j]))
+                out.append(pad + "\t\tOFFSET " + " ".join(f"{v:.{digits}f}" for v in self.end_sites[j]))
                 out.append(pad + "\t}")
             out.append(pad + "}")
 
         emit(0, 0)
         out += ["MOTION", f"Frames: {self.num_frames}", f"Frame Time: {self.frame_time:.8f}"]
-        out += [" ".join(f"{v:.6f}" for v in row) for row in self.motion]
+        out += [" ".join(f"{v:.{digits}f}" for v in row) for row in self.motion]
         return "\n".join(out) + "\n"
 
 
