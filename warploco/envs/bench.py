@@ -47,11 +47,15 @@ def _time_block(fn, reps: int, sync) -> float:
     return (time.perf_counter() - t0) / reps
 
 
-def bench_one(num_envs: int, device: str | None, *, reps: int = 20, blocks: int = 5, seed: int = 0) -> BenchRow:
-    """Measure one size. ``reps`` policy steps per block, ``blocks`` alternating blocks."""
+def bench_one(
+    num_envs: int, device: str | None, *, reps: int = 20, blocks: int = 5, seed: int = 0, cfg=None
+) -> BenchRow:
+    """Measure one size. ``reps`` policy steps per block, ``blocks`` alternating blocks. ``cfg``: the
+    env config (default: ``EnvCfg()`` with the standing-pose prior, no library)."""
     from warploco.envs.h1_goal import H1GoalEnv, mjw, wp
 
-    env = H1GoalEnv({"prior": {"reference": "standing_pose"}}, num_envs=num_envs, device=device)  # no library
+    cfg = cfg if cfg is not None else {"prior": {"reference": "standing_pose"}}
+    env = H1GoalEnv(cfg, num_envs=num_envs, device=device)  # no library
     gen = torch.Generator(device="cpu").manual_seed(seed)
     action = (0.3 * torch.randn(env.num_envs, env.layout.num_actions, generator=gen)).to(env.torch_device)
     env.capture()

@@ -108,6 +108,16 @@ def atomic_torch_save(obj, path: Path) -> Path:
     return path
 
 
+def strip_env_state(src: str | os.PathLike, dst: str | os.PathLike) -> Path:
+    """Copy a checkpoint without the env part of its training state (~1.4 kB per env): a smaller file
+    that still resumes training (networks, optimizer, RNG, counters), with every env starting afresh."""
+    data = torch.load(Path(src), map_location="cpu", weights_only=False)
+    state = data.get("infos", {}).get("warploco", {}).get("state")
+    if state is not None:
+        state["env"] = None
+    return atomic_torch_save(data, Path(dst))
+
+
 def load_checkpoint(path: str | os.PathLike, *, device: str = "cpu") -> Checkpoint:
     """Load and validate a warploco checkpoint; ``ValueError`` naming the file and field otherwise."""
     path = Path(path)

@@ -117,7 +117,7 @@ def compute_metrics(trace: Trace, names: tuple[str, ...] = tuple(SCENARIOS)) -> 
         if not in_k.any():
             continue
         starts = int((seg_start & in_k & alive).sum())
-        falls = int((trace.fell & in_k).sum())
+        falls = int((trace.fell & in_k & alive).sum())  # first-episode falls only
         rows.append(row(name, in_k & alive, falls, starts, math.nan))
     rows.append(row("all", alive, int(fell_any.sum()), E, float(length_steps.mean()) * trace.dt))
     return rows

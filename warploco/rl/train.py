@@ -211,10 +211,14 @@ class WarplocoRunner(OnPolicyRunner):
         torch.set_rng_state(state["torch_rng"])
         if state.get("cuda_rng") is not None and torch.device(self.device).type == "cuda":
             torch.cuda.set_rng_state(state["cuda_rng"], torch.device(self.device))
-        self.env.env.load_state_dict(state["env"])
-        self.env._steps = int(state["vec_env_steps"])
-        self._ret.copy_(state["episode_return"])
-        self._len.copy_(state["episode_length"])
+        if state.get("env") is not None:
+            self.env.env.load_state_dict(state["env"])
+            self.env._steps = int(state["vec_env_steps"])
+        else:  # a checkpoint made portable by checkpoint.strip_env_state: the envs start afresh
+            log.warning("checkpoint holds no env state: every env starts a new episode (not an exact resume)")
+        if state.get("env") is not None:
+            self._ret.copy_(state["episode_return"])
+            self._len.copy_(state["episode_length"])
         self.logger.rewbuffer.extend(state["rewbuffer"])
         self.logger.lenbuffer.extend(state["lenbuffer"])
 
