@@ -202,3 +202,25 @@ def test_body_model_skeleton_sets_the_scale_per_clip(synthetic_set, tmp_path, cp
     assert s_big == pytest.approx(neutral / 1.1, rel=1e-9)
     with pytest.raises(ValueError, match="body model"):
         retarget.retarget_files([src], device=cpu, body_model=tmp_path / "missing.npz")
+
+
+def test_real_clips_meet_the_issue_8_gates(cpu):
+    """Issue 8 acceptance on the committed CMU clips and (when ../shared/data/amass is present; the AMASS
+    licence forbids committing them) the two real AMASS samples: mean key-point error <= 2 cm, no limit
+    violation, penetration <= 1 cm, foot skate <= 1.5 x the source's + 1 cm/s, root path <= 5 cm,
+    heading <= 5 deg."""
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
+    paths = sorted((repo / "assets" / "motions" / "cmu").glob("*.bvh"))
+    amass_dir = repo.parent / "shared" / "data" / "amass"
+    paths += sorted(amass_dir.glob("*_poses.npz"))
+    if len(paths) < 4:
+        pytest.skip(f"the AMASS samples are not in {amass_dir} (not redistributable); CMU clips only")
+    res = retarget.retarget_files(paths, device=cpu, strict=True)
+    print("\n" + quality.format_table(res.report))
+    for c in res.report["clips"]:
+        assert c["kp_err_mean"] <= 0.02, c["name"]
+        assert c["limit_violations"] == 0 and c["penetration"] <= 0.01, c["name"]
+        assert c["foot_skate"] <= 1.5 * c["source_foot_skate"] + 0.01, c["name"]
+        assert c["root_path_err"] <= 0.05 and c["heading_err"] <= 5.0, c["name"]
