@@ -2,5 +2,153 @@
 
 from __future__ import annotations
 
-COMMANDS: dict = {}
+import json
+import logging
+from pathlib import Path
+
+log = logging.getLogger("warploco")
+
+
+def pretrain(
+    motions: Path,
+    out: Path,
+    dagger: int = 0,
+    device: str | None = None,
+    epochs: int = 60,
+    batch_size: int = 512,
+    learning_rate: float = 1.0e-3,
+    holdout: list[str] = [],  # noqa: B006 (tyro default)
+    dagger_envs: int = 64,
+    dagger_epochs: int = 20,
+    dagger_horizon: float = 2.0,
+    closed_loop_envs: int = 0,
+    closed_loop_horizon: float = 4.0,
+    seed: int = 0,
+    progress: bool = True,
+) -> None:
+    """Pretrain the actor on a motion library with the differentiable tracking loss (eq. 1), optionally
+    with DAgger rounds in the batched env; write OUT (actor.pt) and OUT's .report.json, print the losses.
+
+    Args:
+        motions: Motion library (.npz, `warploco retarget`).
+        out: Actor checkpoint to write (.pt); with --dagger, the pre-DAgger actor goes to OUT_reference.pt.
+        dagger: DAgger rounds (closed-loop rollouts from reference states, relabelled, aggregated).
+        device: `cpu`, `cuda:0`, ... (default: CUDA when present, else CPU).
+        epochs: Epochs over the reference pairs.
+        batch_size: Pairs per optimiser step.
+        learning_rate: Adam learning rate.
+        holdout: Clip names kept out of training (default: a seeded 20 % of the clips).
+        dagger_envs: Parallel envs per DAgger round.
+        dagger_epochs: Retraining epochs after each DAgger round.
+        dagger_horizon: Rollout length of a DAgger round [s].
+        closed_loop_envs: If > 0, measure the (a)-(d) closed-loop table on held-out clips with this many envs.
+        closed_loop_horizon: Closed-loop rollout length [s].
+        seed: Random seed (split, initialisation, batches, start frames).
+        progress: Show progress bars.
+    """
+    import time
+
+    from warploco.config import EnvCfg
+    from warploco.imitation import closed_loop
+    from warploco.imitation import dagger as _dagger
+    from warploco.imitation import pretrain as _pre
+    from warploco.rl.config import PolicyCfg
+    from warploco.robot import write_text_atomic
+    from warploco.warp_setup import resolve_device
+
+    out = Path(out)
+    if out.suffix != ".pt":
+        raise ValueError(f"--out {out}: the actor checkpoint must be a .pt file")
+    for name, v in (("epochs", epochs), ("batch-size", batch_size), ("dagger-envs", dagger_envs)):
+        if v < 1:
+            raise ValueError(f"--{name} must be >= 1, got {v}")
+    if dagger < 0 or closed_loop_envs < 0:
+        raise ValueError("--dagger and --closed-loop-envs must be >= 0")
+    device = resolve_device(device)
+    env_cfg, policy_cfg = EnvCfg(), PolicyCfg()
+    lib = _pre.load_library(motions, policy_dt=env_cfg.policy_dt)
+    cfg = _pre.PretrainCfg(
+        epochs=epochs, batch_size=batch_size, learning_rate=learning_rate, holdout_clips=tuple(holdout), seed=seed
+    )
+    dcfg = _dagger.DaggerCfg(
+        rounds=dagger, num_envs=dagger_envs, epochs=dagger_epochs, horizon_s=dagger_horizon, seed=seed
+    )
+    t0 = time.perf_counter()
+    res = _dagger.pretrain(lib, cfg, dcfg, env_cfg=env_cfg, policy_cfg=policy_cfg, device=device, progress=progress)
+    hist = res.log.history
+    first, last_ref = hist[0], [h for h in hist if h["stage"] == "reference"][-1]
+    meta = {
+        "motions": str(motions),
+        "device": device,
+        "pretrain_cfg": _asdict(cfg),
+        "dagger_cfg": _asdict(dcfg),
+        "train_clips": res.train_clips,
+        "heldout_clips": res.heldout_clips,
+        "num_reference_pairs": res.num_reference_pairs,
+        "history": hist,
+        "dagger_rounds": res.rounds,
+        "train_samples_per_s": res.log.samples_per_s,
+        "wall_s": res.wall_s,
+    }
+    report: dict = {"checkpoint": str(out), **meta}
+    if dagger > 0:
+        ref_path = out.with_name(out.stem + "_reference.pt")
+        _pre.save_actor(ref_path, res.actor_reference, policy_cfg=policy_cfg, env_cfg=env_cfg,
+                        meta={**meta, "stage": "reference pairs only (before DAgger)"})  # fmt: skip
+        report["checkpoint_reference"] = str(ref_path)
+    print(_loss_table(first, last_ref, hist[-1] if dagger > 0 else None))
+    if closed_loop_envs > 0:
+        if not res.heldout_clips:
+            raise ValueError(f"{motions}: the closed-loop table needs a held-out clip (the library has one clip)")
+        ccfg = closed_loop.ClosedLoopCfg(num_envs=closed_loop_envs, horizon_s=closed_loop_horizon, seed=seed)
+        pols = closed_loop.standard_policies(
+            res.actor_reference, res.actor if dagger > 0 else None, policy_cfg=policy_cfg, seed=seed
+        )
+        rows = closed_loop.measure(lib, pols, res.heldout_clips, ccfg, env_cfg=env_cfg, device=device)
+        report["closed_loop"] = rows
+        print(closed_loop.format_table(rows, title=f"closed loop on held-out clips {res.heldout_clips} ({device})"))
+    _pre.save_actor(out, res.actor, policy_cfg=policy_cfg, env_cfg=env_cfg, meta=meta)
+    report["total_wall_s"] = time.perf_counter() - t0
+    rep = out.with_suffix(".report.json")
+    write_text_atomic(rep, json.dumps(report, indent=2, default=_json_default) + "\n")
+    log.info("wrote %s and %s", out, rep)
+
+
+def _asdict(cfg) -> dict:
+    import dataclasses
+
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(cfg).items()}
+
+
+def _json_default(x):
+    import numpy as np
+
+    if isinstance(x, (np.integer, np.floating)):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    return str(x)
+
+
+def _loss_table(first: dict, last: dict, dagger_last: dict | None) -> str:
+    """Eq. 1 terms before and after training, train and held-out clips."""
+    cols = [("before", first), ("after reference pairs", last)]
+    if dagger_last is not None:
+        cols.append(("after DAgger", dagger_last))
+    head = f"{'L_imit':<16}" + "".join(f"{name:>24}" for name, _ in cols) + f"{'reduction':>11}"
+    lines = [head, "-" * len(head)]
+    for split in ("train", "heldout"):
+        for term in ("total", "q", "e", "r"):
+            vals = [c[split].get(term) for _, c in cols]
+            if any(v is None for v in vals):
+                continue
+            red = vals[0] / vals[-1] if vals[-1] > 0 else float("inf")
+            label = f"{split} {term}"
+            lines.append(
+                f"{label:<16}" + "".join(f"{v:>24.5f}" for v in vals) + (f"{red:>10.1f}x" if term != "r" else "")
+            )
+    return "\n".join(lines)
+
+
+COMMANDS: dict = {"pretrain": pretrain}
 """Subcommand name -> function, merged into ``warploco.cli``."""

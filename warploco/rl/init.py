@@ -78,10 +78,9 @@ def check_compatible(ckpt: dict, runner, *, source: str | os.PathLike = "<checkp
     if env_cfg is not None:
         obs_cfg = to_dict(env_cfg.observations)
         if ckpt["observation_cfg"] != obs_cfg:
-            diff = sorted(k for k in obs_cfg if ckpt["observation_cfg"].get(k) != obs_cfg[k])
-            raise ValueError(
-                f"{source}: field 'observation_cfg': {', '.join(f'{k} {ckpt['observation_cfg'].get(k)} vs env {obs_cfg[k]}' for k in diff)}"
-            )
+            theirs = ckpt["observation_cfg"]
+            diff = [f"{k} {theirs.get(k)} vs env {v}" for k, v in sorted(obs_cfg.items()) if theirs.get(k) != v]
+            raise ValueError(f"{source}: field 'observation_cfg': {', '.join(diff)}")
         if abs(float(ckpt["action_scale"]) - env_cfg.control.action_scale) > 1e-9:
             raise ValueError(
                 f"{source}: field 'action_scale': {ckpt['action_scale']} vs env control.action_scale "
@@ -123,7 +122,10 @@ def apply_pretrained_actor(runner, path: str | os.PathLike, *, init_std: float, 
     with torch.no_grad():
         if hasattr(norm, "_mean"):
             if stats is None:
-                raise ValueError(f"{path}: field 'obs_normalizer': the runner normalises observations, the checkpoint has no statistics")
+                raise ValueError(
+                    f"{path}: field 'obs_normalizer': the runner normalises observations, "
+                    "the checkpoint has no statistics"
+                )
             for k in ("_mean", "_var", "_std", "count"):
                 getattr(norm, k).copy_(stats[k].to(dev))
             if freeze_normalizer:
@@ -140,15 +142,15 @@ def apply_pretrained_actor(runner, path: str | os.PathLike, *, init_std: float, 
         if bad:
             raise ValueError(f"{path}: field 'actor_state_dict': tensors {bad} do not match the runner's actor")
         dist = actor.distribution
-        if hasattr(dist, "std_param"):
+        if hasattr(dist, "set_std_"):  # warploco.rl.distribution.SafeGaussianDistribution (checks its range)
+            dist.set_std_(init_std)
+        elif hasattr(dist, "std_param"):
             dist.std_param.fill_(init_std)
         elif hasattr(dist, "log_std_param"):
             dist.log_std_param.fill_(float(torch.log(torch.tensor(init_std))))
         else:
             raise ValueError(f"runner actor distribution {type(dist).__name__} has no std parameter to set")
-    log.info(
-        "pretrained actor %s loaded (init std %.3g, normaliser %s)",
-        path, init_std,
-        "folded into the first layer" if not hasattr(norm, "_mean") else ("frozen" if freeze_normalizer else "updating"),
-    )  # fmt: skip
+    how = "frozen" if freeze_normalizer else "updating"
+    how = how if hasattr(norm, "_mean") else "folded into the first layer"
+    log.info("pretrained actor %s loaded (init std %.3g, normaliser %s)", path, init_std, how)
     return ckpt
