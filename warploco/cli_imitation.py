@@ -135,18 +135,20 @@ def _loss_table(first: dict, last: dict, dagger_last: dict | None) -> str:
     cols = [("before", first), ("after reference pairs", last)]
     if dagger_last is not None:
         cols.append(("after DAgger", dagger_last))
-    head = f"{'L_imit':<16}" + "".join(f"{name:>24}" for name, _ in cols) + f"{'reduction':>11}"
+    head = f"{'L_imit':<16}" + "".join(f"{name:>24}" for name, _ in cols) + f"{'before/after ref':>18}"
     lines = [head, "-" * len(head)]
     for split in ("train", "heldout"):
         for term in ("total", "q", "e", "r"):
             vals = [c[split].get(term) for _, c in cols]
             if any(v is None for v in vals):
                 continue
-            red = vals[0] / vals[-1] if vals[-1] > 0 else float("inf")
+            red = vals[0] / vals[1] if vals[1] > 0 else float("inf")
             label = f"{split} {term}"
             lines.append(
-                f"{label:<16}" + "".join(f"{v:>24.5f}" for v in vals) + (f"{red:>10.1f}x" if term != "r" else "")
+                f"{label:<16}" + "".join(f"{v:>24.5f}" for v in vals) + (f"{red:>17.1f}x" if term != "r" else "")
             )
+    if dagger_last is not None:
+        lines.append("(train after DAgger: over the aggregated reference + closed-loop pairs)")
     return "\n".join(lines)
 
 
