@@ -17,6 +17,7 @@ there is no GPU) or ``libosmesa6``.
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import logging
 import os
@@ -27,6 +28,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from warploco.export.rollout import Rollout, load_rollout
 
@@ -105,6 +107,8 @@ def render_video(rollout: Rollout | str | os.PathLike, out: str | os.PathLike, *
     else:
         r = load_rollout(rollout)
     cfg.validate(r.num_envs, str(r.path))
+    if out.suffix.lower() == ".mp4" and importlib.util.find_spec("imageio_ffmpeg") is None:
+        raise RuntimeError("MP4 output needs imageio-ffmpeg (pip install imageio-ffmpeg), or write a .gif")
     out.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=out.parent, prefix="." + out.stem + ".", suffix=out.suffix)
     os.close(fd)
@@ -124,10 +128,10 @@ def probe_backends() -> tuple[str | None, dict[str, str]]:
     """The first GL backend that renders a tiny frame, and the failure reason of each one tried."""
     reasons: dict[str, str] = {}
     for backend in _backends():
-        proc = _run_child(backend, {"probe": True})
+        proc = _run_child(backend, {"probe": True}, show_stderr=False)
         if proc.returncode == 0:
             return backend, reasons
-        reasons[backend] = _last_line(proc.stderr)
+        reasons[backend] = _reason(proc)
     return None, reasons
 
 
@@ -136,34 +140,55 @@ def _backends() -> tuple[str, ...]:
     return (user,) if user else BACKENDS
 
 
-def _run_child(backend: str, job: dict) -> subprocess.CompletedProcess:
+def _run_child(backend: str, job: dict, *, show_stderr: bool) -> subprocess.CompletedProcess:
+    """Run the renderer child with ``MUJOCO_GL=backend``; its stdout (one JSON line) is captured, its
+    stderr (progress bar, crash messages) goes to ours when ``show_stderr``."""
     env = dict(os.environ, MUJOCO_GL=backend)
     if backend in ("egl", "osmesa"):
         env["PYOPENGL_PLATFORM"] = backend
     return subprocess.run(
         [sys.executable, "-m", "warploco.export.video", json.dumps(job)],
         env=env,
-        capture_output=True,
+        stdout=subprocess.PIPE,
+        stderr=None if show_stderr else subprocess.PIPE,
         text=True,
         check=False,
     )
 
 
-def _last_line(text: str) -> str:
-    lines = [ln.strip() for ln in text.strip().splitlines() if ln.strip()]
-    return lines[-1] if lines else "no message"
+def _result(proc: subprocess.CompletedProcess) -> dict:
+    """The child's JSON result line ({} if it printed none)."""
+    for line in reversed(proc.stdout.strip().splitlines()):
+        try:
+            out = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(out, dict):
+            return out
+    return {}
+
+
+def _reason(proc: subprocess.CompletedProcess) -> str:
+    """Why the child's GL backend failed."""
+    if "no_gl" in (res := _result(proc)):
+        return res["no_gl"]
+    tail = (proc.stderr or "").strip().splitlines()
+    return tail[-1] if tail else f"exit status {proc.returncode}"
 
 
 def _render_in_child(rollout_path: Path, tmp: Path, cfg: VideoCfg) -> None:
     reasons = {}
     for backend in _backends():
-        proc = _run_child(backend, {"rollout": str(rollout_path), "out": str(tmp), "cfg": asdict(cfg)})
+        job = {"rollout": str(rollout_path), "out": str(tmp), "cfg": asdict(cfg)}
+        proc = _run_child(backend, job, show_stderr=True)
         if proc.returncode == 0:
-            log.info("rendered %s frames with MUJOCO_GL=%s", json.loads(_last_line(proc.stdout))["frames"], backend)
+            log.info("rendered %s frames with MUJOCO_GL=%s", _result(proc).get("frames"), backend)
             return
         if proc.returncode != _EXIT_NO_GL:
-            raise RuntimeError(f"video rendering failed (MUJOCO_GL={backend}):\n{proc.stderr.strip()[-2000:]}")
-        reasons[backend] = _last_line(proc.stderr)
+            raise RuntimeError(
+                f"video rendering failed with MUJOCO_GL={backend} (exit status {proc.returncode}; see above)"
+            )
+        reasons[backend] = _reason(proc)
     detail = "; ".join(f"{b}: {why}" for b, why in reasons.items())
     raise NoGLBackendError(
         f"no OpenGL backend can render offscreen ({detail}). Install Mesa's EGL "
@@ -188,7 +213,7 @@ def _make_renderer(model, width: int, height: int):
         renderer.render()
     except Exception as exc:  # noqa: BLE001 (any GL failure means: try the next backend)
         msg = f"{type(exc).__name__}: {exc}".splitlines()[0]
-        print(f"MUJOCO_GL={os.environ.get('MUJOCO_GL')}: {msg}", file=sys.stderr)
+        print(json.dumps({"no_gl": f"MUJOCO_GL={os.environ.get('MUJOCO_GL')}: {msg}"}), flush=True)
         os._exit(_EXIT_NO_GL)  # skip GL destructors that fail after a broken context
     return renderer
 
@@ -234,8 +259,10 @@ def _frames(r: Rollout, cfg: VideoCfg, renderer, model):
     alpha = 1.0 if cfg.smoothing == 0 else 1.0 - np.exp(-dt / cfg.smoothing)
     e = cfg.env
     look = r.qpos[0, e, 0:3].copy()
-    for t in range(r.num_frames):
+    for t in tqdm(range(r.num_frames), desc="video", unit="frame", disable=None):
         root = r.qpos[t, e, 0:3]
+        if t > 0 and r.done[t - 1, e]:  # a new episode starts here: cut, do not pan
+            look = root.copy()
         look += alpha * (root - look)
         if t % cfg.stride:
             continue
@@ -290,7 +317,8 @@ def _child(job: dict) -> None:
     try:
         import mujoco  # noqa: F401 (reads MUJOCO_GL; an invalid value raises here)
     except Exception as exc:  # noqa: BLE001
-        print(f"MUJOCO_GL={os.environ.get('MUJOCO_GL')}: {type(exc).__name__}: {exc}", file=sys.stderr)
+        msg = f"{type(exc).__name__}: {exc}".splitlines()[0]
+        print(json.dumps({"no_gl": f"MUJOCO_GL={os.environ.get('MUJOCO_GL')}: {msg}"}), flush=True)
         sys.exit(_EXIT_NO_GL)
     from warploco.export.rollout import default_model
 
