@@ -39,6 +39,8 @@ BACKENDS = ("egl", "osmesa")
 _EXIT_NO_GL = 3
 """Exit status of the child when its GL backend cannot render."""
 _SUFFIXES = (".mp4", ".gif")
+_CUT_DISTANCE = 0.25
+"""A pelvis jump larger than this between frames [m] (12.5 m/s at 50 Hz: an episode reset) cuts the camera."""
 
 
 class NoGLBackendError(RuntimeError):
@@ -261,7 +263,7 @@ def _frames(r: Rollout, cfg: VideoCfg, renderer, model):
     look = r.qpos[0, e, 0:3].copy()
     for t in tqdm(range(r.num_frames), desc="video", unit="frame", disable=None):
         root = r.qpos[t, e, 0:3]
-        if t > 0 and r.done[t - 1, e]:  # a new episode starts here: cut, do not pan
+        if t > 0 and np.linalg.norm(root - r.qpos[t - 1, e, 0:3]) > _CUT_DISTANCE:  # a reset: cut, do not pan
             look = root.copy()
         look += alpha * (root - look)
         if t % cfg.stride:
