@@ -87,6 +87,7 @@ def measure(
             "policy": name,
             "num_envs": roll.num_envs,
             "horizon_s": steps * dt,
+            "track_s": track * dt,
             "mean_episode_s": float(res.episode_steps.float().mean()) * dt,
             "fall_fraction": float(res.fell.float().mean()),
             "joint_err_rad": _nanmean(res.joint_err[:track]),
@@ -124,5 +125,6 @@ def format_table(rows: list[dict], *, title: str = "") -> str:
             f"{r['joint_err_rad']:>15.4f} {r['ee_err_m']:>10.4f}"
         )
     if rows:
-        lines.append(f"(episode length capped at {rows[0]['horizon_s']:.1f} s; errors over the first second)")
+        r = rows[0]
+        lines.append(f"(episode length capped at {r['horizon_s']:.2f} s; errors over the first {r['track_s']:.2f} s)")
     return "\n".join(lines)
