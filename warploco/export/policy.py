@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import os
 import tempfile
 import warnings
@@ -249,6 +250,20 @@ def _export_models(onnx_model, jit_model, dummy, spec: PolicySpec, onnx_path: Pa
     """ONNX (torch.export-based exporter, free batch size, weights inside the file) and TorchScript."""
     import torch
 
+    # The exporter logs its graph passes at INFO and missing optional torchvision ops at WARNING.
+    quiet = [logging.getLogger(n) for n in ("onnx_ir", "onnxscript", "torch.onnx")]
+    levels = [lg.level for lg in quiet]
+    for lg in quiet:
+        lg.setLevel(logging.ERROR)
+    try:
+        _onnx_export(torch, onnx_model, dummy, spec, onnx_path)
+    finally:
+        for lg, lvl in zip(quiet, levels, strict=True):
+            lg.setLevel(lvl)
+    torch.jit.script(jit_model).save(str(ts_path))
+
+
+def _onnx_export(torch, onnx_model, dummy, spec: PolicySpec, onnx_path: Path) -> None:
     torch.onnx.export(
         onnx_model,
         (dummy,),
@@ -261,4 +276,3 @@ def _export_models(onnx_model, jit_model, dummy, spec: PolicySpec, onnx_path: Pa
         external_data=False,
         verbose=False,
     )
-    torch.jit.script(jit_model).save(str(ts_path))
