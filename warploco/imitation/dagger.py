@@ -22,6 +22,7 @@ modified.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import logging
 import time
 from collections.abc import Callable
@@ -54,6 +55,8 @@ class DaggerCfg:
     """Rollout length [s]."""
     epochs: int = 20
     """Retraining epochs over the aggregated pairs after each round."""
+    batch_size: int | None = None
+    """Pairs per optimiser step when retraining (None: the reference stage's ``batch_size``)."""
     action_noise: float = 0.0
     """Std of Gaussian noise added to the actor's actions while collecting (0: the actor itself)."""
     seed: int = 0
@@ -345,6 +348,7 @@ def pretrain(
         roll = ReferenceRollout(lib, dagger.num_envs, device, env_cfg=env_cfg, goal_lookahead=cfg.goal_lookahead)
         rng = np.random.default_rng(dagger.seed)
         steps = max(1, int(round(dagger.horizon_s / env_cfg.policy_dt)))
+        rcfg = dataclasses.replace(cfg, batch_size=dagger.batch_size or cfg.batch_size)
         for r in range(dagger.rounds):
             roll.start(roll.sample_starts(train_clips, rng, min_remaining=steps))
             res = roll.run(actor_policy(actor), steps, record=True, noise_std=dagger.action_noise, seed=dagger.seed + r)
@@ -362,7 +366,7 @@ def pretrain(
             }
             result.rounds.append(stats)
             log.info("DAgger round %d: %s", r + 1, ", ".join(f"{k} {v:.4g}" for k, v in stats.items()))
-            P.train(actor, data, heldout, fk, cfg, action_scale=scale, epochs=dagger.epochs, stage=f"dagger{r + 1}",
+            P.train(actor, data, heldout, fk, rcfg, action_scale=scale, epochs=dagger.epochs, stage=f"dagger{r + 1}",
                     log_out=tlog, progress=progress)  # fmt: skip
     result.wall_s = time.perf_counter() - t0
     return result
