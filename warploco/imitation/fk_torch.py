@@ -30,6 +30,12 @@ from warploco.warp_setup import init_warp
 
 wp = init_warp()
 
+
+def torch_device(device: str) -> torch.device:
+    """The torch device of a Warp device string (``cpu``, ``cuda:N``)."""
+    return torch.device(device if str(device).startswith("cuda") else "cpu")
+
+
 # --------------------------------------------------------------------------------------------
 # float64 twin of kernels/fk.py:_fk (quaternions (w, x, y, z), MuJoCo conventions)
 

@@ -32,9 +32,8 @@ that term has no gradient with respect to the actor: it is reported, not optimis
 The actor is rsl-rl's ``MLPModel`` built from :class:`warploco.rl.config.PolicyCfg` exactly as
 ``OnPolicyRunner`` builds ``runner.alg.actor`` (same layers, activation, ``EmpiricalNormalization``,
 Gaussian std parameter), so its state dict loads there (:mod:`warploco.rl.init`). The normaliser's
-statistics are set once from the training observations (with a floor on the standard deviation,
-``normalizer_min_std``, so that dimensions constant in the demonstrations are not amplified ~100x
-when they vary in RL) and are not updated by training.
+statistics are set once from the training observations (std floored at ``normalizer_min_std`` so that
+dimensions constant in the demonstrations are not amplified ~100x in RL), then never updated.
 """
 
 from __future__ import annotations
@@ -54,11 +53,12 @@ from tensordict import TensorDict
 from warploco import robot
 from warploco import rotations as rot
 from warploco.config import EnvCfg, ObservationCfg
+from warploco.imitation.fk_torch import torch_device
 from warploco.imitation.motion_lib import MotionLibrary, heading
 from warploco.kernels import commands as k_cmd
 from warploco.kernels import observations as k_obs
 from warploco.rl.config import PolicyCfg, RunnerCfg, to_rsl_rl
-from warploco.warp_setup import init_warp, resolve_device
+from warploco.warp_setup import init_warp
 
 log = logging.getLogger(__name__)
 
@@ -66,6 +66,8 @@ CHECKPOINT_FORMAT = "warploco.pretrained_actor"
 """``format`` tag of an ``actor.pt`` checkpoint."""
 CHECKPOINT_VERSION = 1
 """``format_version`` of the checkpoint layout written by :func:`save_actor`."""
+_CKPT_FIELDS = ("actor_state_dict", "obs_normalizer", "policy_cfg", "obs_layout", "num_actions", "joint_names",
+                "action_scale", "observation_cfg")  # fmt: skip
 LOSS_TERMS = ("q", "e", "r")
 """Names of the eq. 1 terms (joint angles, end effectors, root orientation), in order."""
 
@@ -150,12 +152,6 @@ def tilt_quat(quat: np.ndarray) -> np.ndarray:
     return rot.quat_mul(rot.axis_angle_to_quat(np.stack([z, z, -yaw], -1)), quat)
 
 
-def tilt_angle_sq(qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
-    """Squared rotation angle [rad^2] between the tilts of two orientations. (..., 4) -> (...)."""
-    rel = rot.quat_mul(rot.quat_conj(tilt_quat(qa)), tilt_quat(qb))
-    return np.sum(rot.quat_to_axis_angle(rel) ** 2, axis=-1)
-
-
 def clip_of(lib: MotionLibrary, frames: np.ndarray) -> np.ndarray:
     """Clip index of each global frame. (n,) -> (n,) int64."""
     return (np.searchsorted(lib.clip_start, np.asarray(frames), side="right") - 1).astype(np.int64)
@@ -179,8 +175,7 @@ def reference_goals(lib: MotionLibrary, frames: np.ndarray, lookahead: int) -> n
     out[:, 0] = c * v[:, 0] + s * v[:, 1]
     out[:, 1] = -s * v[:, 0] + c * v[:, 1]
     out[:, 2] = yaw_rate
-    out[:, k_cmd.COMMAND_SLICES["left_hand"]] = hands[:, 0]
-    out[:, k_cmd.COMMAND_SLICES["right_hand"]] = hands[:, 1]
+    out[:, k_cmd.COMMAND_SLICES["left_hand"].start : k_cmd.COMMAND_SLICES["right_hand"].stop] = hands.reshape(-1, 6)
     return out
 
 
@@ -224,18 +219,10 @@ def observe(
         policy = wp.zeros((n, k_obs.POLICY_OBS_DIM), dtype=wp.float32)
         critic = wp.zeros((n, k_obs.CRITIC_OBS_DIM), dtype=wp.float32)
         k_obs.compute_observations(
-            k_obs.obs_params(obs_cfg),
-            f32(qpos),
-            f32(qvel),
-            wp.array(qadr, dtype=wp.int32),
-            wp.array(dadr, dtype=wp.int32),
-            f32(robot.H1.default_joint_pos),
-            f32(last_action),
-            f32(command),
-            f32(ee_pos_h, wp.vec3),
-            policy,
-            critic,
-        )
+            k_obs.obs_params(obs_cfg), f32(qpos), f32(qvel), wp.array(qadr, dtype=wp.int32),
+            wp.array(dadr, dtype=wp.int32), f32(robot.H1.default_joint_pos), f32(last_action), f32(command),
+            f32(ee_pos_h, wp.vec3), policy, critic,
+        )  # fmt: skip
         return policy.numpy()
 
 
@@ -306,11 +293,6 @@ def reference_samples(
         tilt_err_sq=np.zeros(len(frames)),
         clip=clip_of(lib, frames),
     )
-
-
-def torch_device(device: str) -> torch.device:
-    """The torch device of a Warp device string (``cpu``, ``cuda:N``)."""
-    return torch.device(device if device.startswith("cuda") else "cpu")
 
 
 # --------------------------------------------------------------------------------------------
@@ -505,10 +487,9 @@ def load_actor_checkpoint(path: str | os.PathLike) -> dict:
         raise ValueError(
             f"{path}: field 'format_version': expected {CHECKPOINT_VERSION}, got {ckpt.get('format_version')!r}"
         )
-    for key in ("actor_state_dict", "obs_normalizer", "policy_cfg", "obs_layout", "num_actions", "joint_names",
-                "action_scale", "observation_cfg"):  # fmt: skip
-        if key not in ckpt:
-            raise ValueError(f"{path}: field '{key}': missing")
+    missing = [k for k in _CKPT_FIELDS if k not in ckpt]
+    if missing:
+        raise ValueError(f"{path}: field '{missing[0]}': missing")
     return ckpt
 
 
@@ -517,8 +498,3 @@ def actor_from_checkpoint(ckpt: dict, *, device: str | torch.device = "cpu"):
     actor = build_actor(PolicyCfg(**{k: tuple(v) if isinstance(v, list) else v for k, v in ckpt["policy_cfg"].items()}))
     actor.load_state_dict(ckpt["actor_state_dict"])
     return actor.to(device).eval()
-
-
-def resolve(device: str | None) -> str:
-    """:func:`warploco.warp_setup.resolve_device` (re-exported for the CLI)."""
-    return resolve_device(device)
