@@ -262,6 +262,11 @@ def evaluate(
             command[:, 3:] = torch.where(reach[k][:, None], pick[t], rest_t)
             td = TensorDict({"policy": obs["policy"], "critic": obs["critic"]}, batch_size=[num_envs])
             a = actor(td)
+            if record is not None:  # frame t: the state the action of step t acts on
+                n = min(record_envs, num_envs)
+                rec["qpos"].append(env.qpos[:n].cpu().numpy().copy())
+                rec["qvel"].append(env.qvel[:n].cpu().numpy().copy())
+                rec["command"].append(command[:n].cpu().numpy().copy())
             obs, _, terminated, _ = env.step(a)
             err = env.errors_t
             buf["vel_error"][t], buf["yaw_error"][t], buf["hand_error"][t] = err[:, 0], err[:, 1], err[:, 2]
@@ -272,11 +277,7 @@ def evaluate(
             prev.copy_(action)
             buf["prior"][t] = prior
             buf["fell"][t] = terminated.float()
-            if record is not None:
-                n = min(record_envs, num_envs)
-                rec["qpos"].append(env.qpos[:n].cpu().numpy().copy())
-                rec["qvel"].append(env.qvel[:n].cpu().numpy().copy())
-                rec["command"].append(command[:n].cpu().numpy().copy())
+            if record is not None:  # the processed action of step t, and whether the episode ended there
                 rec["action"].append(action[:n].cpu().numpy().copy())
                 rec["done"].append(env.reset_t[:n].cpu().numpy().copy())
     host = {k: v.cpu().numpy() for k, v in buf.items()}

@@ -164,7 +164,7 @@ class WarplocoRunner(OnPolicyRunner):
             "episodes": n_done,
             "collect_s": round(kw["collect_time"], 4),
             "learn_s": round(kw["learn_time"], 4),
-            "action_std": float(kw["action_std"].mean()),
+            "action_std": float(kw["action_std"].detach().mean()),
             "learning_rate": kw["learning_rate"],
         }
         if self.csv_path is not None:
