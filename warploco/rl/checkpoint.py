@@ -47,7 +47,9 @@ def obs_layout() -> dict:
     }
 
 
-def make_meta(cfg, *, motions: Path | None = None, robot: robot_mod.RobotDescription = robot_mod.H1) -> dict:
+def make_meta(
+    cfg, *, motions: Path | None = None, init: Path | None = None, robot: robot_mod.RobotDescription = robot_mod.H1
+) -> dict:
     """``infos["warploco"]`` (without the training state) for a run of ``cfg`` (a ``TrainCfg``)."""
     return {
         "format": FORMAT,
@@ -58,6 +60,7 @@ def make_meta(cfg, *, motions: Path | None = None, robot: robot_mod.RobotDescrip
         "preset": cfg.preset,
         "num_envs": cfg.num_envs,
         "motions": str(motions) if motions else None,
+        "init": str(init) if init else None,
         "env_cfg": to_dict(cfg.env),
         "runner_cfg": to_dict(cfg.runner),
     }

@@ -235,10 +235,15 @@ def build_env(cfg: TrainCfg, *, device: str, motion_lib=None) -> RslRlVecEnv:
 
 
 def build_runner(
-    cfg: TrainCfg, vec_env: RslRlVecEnv, *, log_dir: Path | None, motions: Path | None = None
+    cfg: TrainCfg,
+    vec_env: RslRlVecEnv,
+    *,
+    log_dir: Path | None,
+    motions: Path | None = None,
+    init: Path | None = None,
 ) -> WarplocoRunner:
     """A :class:`WarplocoRunner` on ``vec_env`` with the checkpoint metadata of ``cfg``."""
-    meta = ckpt_mod.make_meta(cfg, motions=motions)
+    meta = ckpt_mod.make_meta(cfg, motions=motions, init=init)
     return WarplocoRunner(vec_env, cfg, log_dir, str(vec_env.device), meta)
 
 
@@ -301,10 +306,15 @@ def train(
     torch.manual_seed(seed)
     run_dir.mkdir(parents=True, exist_ok=True)
     vec_env = build_env(cfg, device=device, motion_lib=lib)
-    runner = build_runner(cfg, vec_env, log_dir=run_dir, motions=motions)
+    run_init = init if start is None else start.meta.get("init")
+    runner = build_runner(cfg, vec_env, log_dir=run_dir, motions=motions, init=run_init)
     if start is not None:
         runner.load(str(start.path), map_location=str(vec_env.device))
         runner.load_training_state(start.state)
+        if start.meta.get("init"):  # a run started from a pretrained actor keeps its normaliser frozen
+            from warploco.rl.init import freeze_actor_normalizer
+
+            freeze_actor_normalizer(runner)
         _truncate_csv(runner.csv_path, runner.updates)
         log.info("resumed %s at %d PPO updates (%d env steps)", start.path, runner.updates, start.env_steps)
     else:
