@@ -25,6 +25,7 @@ def pretrain(
     closed_loop_horizon: float = 4.0,
     seed: int = 0,
     progress: bool = True,
+    preset: str = "paper",
 ) -> None:
     """Pretrain the actor on a motion library with the differentiable tracking loss (eq. 1), optionally
     with DAgger rounds in the batched env; write OUT (actor.pt) and OUT's .report.json, print the losses.
@@ -45,14 +46,14 @@ def pretrain(
         closed_loop_horizon: Closed-loop rollout length [s].
         seed: Random seed (split, initialisation, batches, start frames).
         progress: Show progress bars.
+        preset: Training preset whose actor network and observation/action settings the actor must
+            match (`warploco train --preset P --init actor.pt`).
     """
     import time
 
-    from warploco.config import EnvCfg
     from warploco.imitation import closed_loop
     from warploco.imitation import dagger as _dagger
     from warploco.imitation import pretrain as _pre
-    from warploco.rl.config import PolicyCfg
     from warploco.robot import write_text_atomic
     from warploco.warp_setup import resolve_device
 
@@ -65,7 +66,10 @@ def pretrain(
     if dagger < 0 or closed_loop_envs < 0:
         raise ValueError("--dagger and --closed-loop-envs must be >= 0")
     device = resolve_device(device)
-    env_cfg, policy_cfg = EnvCfg(), PolicyCfg()
+    from warploco.rl.presets import get_preset
+
+    train_cfg = get_preset(preset)
+    env_cfg, policy_cfg = train_cfg.env, train_cfg.runner.policy
     lib = _pre.load_library(motions, policy_dt=env_cfg.policy_dt)
     cfg = _pre.PretrainCfg(
         epochs=epochs, batch_size=batch_size, learning_rate=learning_rate, holdout_clips=tuple(holdout), seed=seed
