@@ -34,10 +34,47 @@ def test_bench_rejects_bad_sizes(tmp_path, caplog):
 
 
 def test_demo_runs_the_pipeline(tmp_path, capsys):
-    main(["demo", "--device", "cpu", "--out", str(tmp_path), "--num-envs", "4", "--steps", "10"])
+    main(
+        [
+            "demo",
+            "--device",
+            "cpu",
+            "--out",
+            str(tmp_path),
+            "--num-envs",
+            "4",
+            "--train-iterations",
+            "2",
+            "--eval-horizon-s",
+            "1.0",
+        ]
+    )
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["assets_up_to_date"] is True
     assert summary["retarget"]["limit_violations"] == 0
-    assert summary["rollout"]["steps"] == 10
-    assert (tmp_path / "motion_lib.npz").is_file() and (tmp_path / "motion_lib.report.json").is_file()
-    assert "rollout: 4 envs x 10 steps" in capsys.readouterr().out
+    assert list(summary["stages"]) == [
+        "assets",
+        "motions",
+        "pretrain",
+        "train",
+        "eval",
+        "plot",
+        "usd",
+        "video",
+        "policy",
+    ]
+    for name in (
+        "motion_lib.npz",
+        "actor.pt",
+        "eval_init.csv",
+        "eval_scratch.csv",
+        "rollout.npz",
+        "curves.png",
+        "rollout.usda",
+        "policy.onnx",
+        "policy.json",
+    ):
+        assert (tmp_path / name).is_file(), name
+    assert summary["pretrain"]["loss_last"] < summary["pretrain"]["loss_first"]
+    text = capsys.readouterr().out
+    assert "[9/9] policy" in text and "open with" in text

@@ -46,23 +46,31 @@ def assets(out: Path | None = None, check: bool = False) -> None:
 def demo(
     device: str | None = None,
     out: Path = Path("runs/demo"),
-    num_envs: int = 16,
-    steps: int = 100,
     seed: int = 0,
+    num_envs: int = 32,
+    train_iterations: int = 30,
+    eval_horizon_s: float = 4.0,
+    video: bool = True,
 ) -> None:
-    """Run what exists of the pipeline on an embedded default: assets check, synthetic AMASS
-    clips, retargeting to a motion library, and a rollout of the batched H1 environment.
+    """The whole pipeline at CPU smoke size on the embedded default motion set: assets check, motion
+    library (synthetic + CMU clips, retargeted), pretraining (eq. 1 + DAgger), PPO (tiny preset) from
+    scratch and from the pretrained actor, evaluation, curves, USD, video and policy export.
 
     Args:
         device: `cpu`, `cuda:0`, ... (default: CUDA when present, else CPU).
         out: Output folder.
-        num_envs: Parallel environments in the rollout.
-        steps: Policy steps (50 Hz) of the rollout.
         seed: Random seed.
+        num_envs: Training envs per run.
+        train_iterations: PPO iterations per run.
+        eval_horizon_s: Evaluation episode length [s].
+        video: Render the MP4 (needs an offscreen GL backend).
     """
     from warploco import demo as _demo
 
-    _demo.run(device=device, out=out, num_envs=num_envs, steps=steps, seed=seed)
+    cfg = _demo.DemoCfg(
+        num_envs=num_envs, train_iterations=train_iterations, eval_horizon_s=eval_horizon_s, video=video
+    )
+    _demo.run(device=device, out=out, seed=seed, cfg=cfg)
 
 
 def synth(out: Path, seed: int = 0) -> None:

@@ -1,13 +1,20 @@
-"""`warploco demo`: the pipeline on an embedded default, as far as it exists.
+"""`warploco demo`: the whole pipeline on the embedded default motion set, at CPU smoke size.
 
-1. check that the committed H1 assets match the parameter table;
-2. write the synthetic AMASS-format clip set (SMPL-H, 120 Hz);
-3. retarget it to the H1: motion library + per-clip quality table;
-4. roll out the batched H1 goal environment (MuJoCo Warp) with reference-state starts from the
-   library and the motion prior over its frames, holding the default pose (zero actions: no
-   policy is trained yet), and print reward terms, goal errors and episode statistics.
+Stages (a progress line each; everything lands in ``out``, ``summary.json`` last, atomically):
 
-Everything lands in ``out`` (``summary.json`` last, written atomically).
+1. assets     the committed H1 assets match the parameter table
+2. motions    synthetic AMASS-format clips + the committed CMU BVH clips -> retargeted motion
+              library (per-clip quality table)
+3. pretrain   eq. 1 pretraining on the library (+ DAgger rounds) -> ``actor.pt``
+4. train      PPO (``tiny`` preset, motion prior from the library) from scratch and from ``actor.pt``
+5. eval       both checkpoints on the seeded goal schedule (metrics tables); a rollout is recorded
+6. plot       training curves of both runs (``curves.png``)
+7. usd        the rollout as a time-sampled USD stage
+8. video      the rollout as an MP4 (offscreen MuJoCo; skipped with the reason when no GL backend)
+9. policy     ONNX + TorchScript + JSON sidecar of the from-``actor.pt`` policy
+
+The sizes are small enough for 2 CPU cores; nothing here is a training result (the policies of a
+few PPO iterations do not walk): GPU training is ``warploco train --preset paper``.
 """
 
 from __future__ import annotations
@@ -15,90 +22,205 @@ from __future__ import annotations
 import json
 import logging
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 log = logging.getLogger(__name__)
 
+STAGES = ("assets", "motions", "pretrain", "train", "eval", "plot", "usd", "video", "policy")
+OPEN_WITH = {
+    ".npz": "numpy.load / warploco.export.rollout.load_rollout",
+    ".pt": "torch.load (warploco eval --checkpoint ...)",
+    ".csv": "any spreadsheet / pandas",
+    ".png": "an image viewer",
+    ".usda": "usdview (or pxr.Usd.Stage.Open)",
+    ".mp4": "a video player",
+    ".onnx": "onnxruntime (policy.json: layout and scales)",
+    ".json": "a text editor",
+}
 
-def run(*, device: str | None, out: Path, num_envs: int = 16, steps: int = 100, seed: int = 0) -> dict:
+
+@dataclass(kw_only=True)
+class DemoCfg:
+    """Sizes of the demo (the defaults fit in a few minutes on 2 CPU cores)."""
+
+    num_envs: int = 32
+    """Training envs."""
+    train_iterations: int = 30
+    """PPO iterations per run."""
+    pretrain_epochs: int = 60
+    dagger_rounds: int = 1
+    dagger_envs: int = 16
+    eval_envs: int = 9
+    eval_horizon_s: float = 4.0
+    video: bool = True
+
+
+def run(*, device: str | None, out: Path, seed: int = 0, cfg: DemoCfg | None = None) -> dict:
     """Run the demo; returns the summary that is also written to ``out/summary.json``."""
     from warploco import assets
-    from warploco.imitation import amass, quality, retarget, synthetic
+    from warploco.imitation.default_set import build_default_library
     from warploco.robot import write_text_atomic
     from warploco.warp_setup import resolve_device
 
-    if num_envs <= 0 or steps <= 0:
-        raise ValueError(f"num_envs and steps must be > 0, got {num_envs}, {steps}")
+    cfg = cfg or DemoCfg()
+    if cfg.num_envs <= 0 or cfg.train_iterations <= 0 or cfg.eval_envs <= 0:
+        raise ValueError(f"demo sizes must be > 0, got {cfg}")
     device = resolve_device(device)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    summary: dict = {"device": device}
+    summary: dict = {"device": device, "stages": {}}
     t0 = time.perf_counter()
+    n = len(STAGES)
+
+    def stage(k: int, msg: str) -> None:
+        summary["stages"][STAGES[k]] = round(time.perf_counter() - t0, 1)
+        print(f"[{k + 1}/{n}] {STAGES[k]:<9} {msg}  ({time.perf_counter() - t0:.0f} s)", flush=True)
 
     stale = assets.stale_assets()
     summary["assets_up_to_date"] = not stale
-    if stale:
-        log.warning("assets out of date (run `warploco assets`): %s", ", ".join(map(str, stale)))
-    else:
-        log.info("[1/4] H1 assets in %s match robot.py", assets.ASSET_DIR)
+    stage(0, "committed H1 assets match robot.py" if not stale else f"OUT OF DATE: {stale}")
 
-    root = out / "amass"
-    clips = synthetic.generate_clips(root, seed=seed)
-    log.info("[2/4] wrote %d synthetic AMASS clips to %s", len(clips), root / "Synthetic")
+    lib_path = build_default_library(out / "motion_lib.npz", device=device, seed=seed)
+    report = json.loads(lib_path.with_suffix(".report.json").read_text())
+    summary["retarget"] = report.get("summary", {})
+    stage(1, f"motion library {lib_path} ({summary['retarget'].get('clips', '?')} clips)")
 
-    paths = amass.select_clips(root, ["Synthetic/*_poses.npz"])
-    result = retarget.retarget_files(paths, amass_root=root, device=device)
-    lib_path = out / "motion_lib.npz"
-    result.save(lib_path)
-    print(quality.format_table(result.report))
-    log.info(
-        "[3/4] motion library %s: %d clips, %d frames", lib_path, result.library.num_clips, result.library.num_frames
+    actor = _pretrain(lib_path, out / "actor.pt", cfg, device=device, seed=seed)
+    summary["pretrain"] = actor
+    stage(
+        2,
+        f"actor.pt: L_imit (train) {actor['loss_first']:.3g} -> {actor['loss_last']:.3g}, held-out clips "
+        f"{actor['loss_heldout_last']:.3g}",
     )
-    summary["retarget"] = result.report.get("summary", {})
 
-    summary["rollout"] = _rollout(result.library, device=device, num_envs=num_envs, steps=steps, seed=seed)
+    runs = {}
+    for name, init in (("scratch", None), ("init", out / "actor.pt")):
+        runs[name] = _train(out / f"train_{name}", lib_path, init, cfg, device=device, seed=seed)
+    summary["train"] = {k: {"env_steps": r.env_steps, "checkpoint": str(r.checkpoint)} for k, r in runs.items()}
+    stage(3, ", ".join(f"{k}: {r.env_steps} env steps" for k, r in runs.items()))
+
+    from warploco.rl import evaluate as ev
+
+    tables = {}
+    for name, r in runs.items():
+        res = ev.evaluate(
+            r.checkpoint,
+            num_envs=cfg.eval_envs,
+            horizon_s=cfg.eval_horizon_s,
+            seed=seed,
+            device=device,
+            motions=lib_path,
+            out_csv=out / f"eval_{name}.csv",
+            record=out / "rollout.npz" if name == "init" else None,
+        )
+        tables[name] = res.table
+        print(f"eval ({name}):\n{ev.format_table(res.table)}")
+    summary["eval"] = tables
+    stage(4, "eval_scratch.csv, eval_init.csv, rollout.npz")
+
+    _plot({k: r.run_dir / "train.csv" for k, r in runs.items()}, out / "curves.png")
+    stage(5, "curves.png")
+
+    from warploco.export.rollout import load_rollout
+    from warploco.export.usd import export_usd
+
+    rollout = load_rollout(out / "rollout.npz")
+    export_usd(rollout, out / "rollout.usda")
+    stage(6, "rollout.usda")
+
+    summary["video"] = _video(out / "rollout.npz", out / "rollout.mp4", enabled=cfg.video)
+    stage(7, summary["video"])
+
+    from warploco.export.policy import export_policy
+
+    exp = export_policy(runs["init"].checkpoint, out / "policy.onnx")
+    summary["policy"] = [str(p) for p in exp.paths()]
+    stage(8, "policy.onnx, policy.pt, policy.json")
+
     summary["wall_s"] = time.perf_counter() - t0
-    write_text_atomic(out / "summary.json", json.dumps(summary, indent=2, default=float) + "\n")
-    log.info("[4/4] done in %.1f s; summary in %s", summary["wall_s"], out / "summary.json")
+    summary["artefacts"] = _artefacts(out)
+    write_text_atomic(out / "summary.json", json.dumps(summary, indent=2, default=str) + "\n")
+    print(f"\ndemo done in {summary['wall_s']:.0f} s on {device}; wrote:")
+    for a in summary["artefacts"]:
+        print(f"  {a['path']:<48} {a['bytes'] / 1e6:8.2f} MB   open with {a['open_with']}")
     return summary
 
 
-def _rollout(library, *, device: str, num_envs: int, steps: int, seed: int) -> dict:
-    import torch
+def _pretrain(lib_path: Path, out: Path, cfg: DemoCfg, *, device: str, seed: int) -> dict:
+    from warploco.imitation import dagger as _dagger
+    from warploco.imitation import pretrain as _pre
+    from warploco.rl.presets import get_preset
 
-    from warploco.envs.config import EnvCfg
-    from warploco.envs.h1_goal import H1GoalEnv
+    tc = get_preset("tiny")
+    lib = _pre.load_library(lib_path, policy_dt=tc.env.policy_dt)
+    pcfg = _pre.PretrainCfg(epochs=cfg.pretrain_epochs, seed=seed)
+    dcfg = _dagger.DaggerCfg(rounds=cfg.dagger_rounds, num_envs=cfg.dagger_envs, epochs=5, horizon_s=1.0, seed=seed)
+    res = _dagger.pretrain(lib, pcfg, dcfg, env_cfg=tc.env, policy_cfg=tc.runner.policy, device=device, progress=False)
+    ref = [h for h in res.log.history if h["stage"] == "reference"]  # eq. 1 on the reference pairs
+    hist = ref or res.log.history
+    _pre.save_actor(out, res.actor, policy_cfg=tc.runner.policy, env_cfg=tc.env, meta={"motions": str(lib_path)})
+    first, last = hist[0]["train"]["total"], hist[-1]["train"]["total"]
+    held = hist[-1].get("heldout", {}).get("total")
+    return {"loss_first": first, "loss_last": last, "loss_heldout_last": held, "path": str(out)}
 
-    cfg = EnvCfg(seed=seed)
-    cfg.resets.reference_prob = 0.5
-    env = H1GoalEnv(cfg, num_envs=num_envs, device=device, motion_lib=library)
-    action = torch.zeros(num_envs, env.layout.num_actions, device=env.torch_device)
-    sums: dict[str, float] = {}
-    episodes, falls, ep_len = 0, 0, 0.0
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        _, _, terminated, time_out = env.step(action)
-        m = env.log_metrics()
-        done = int((terminated | time_out).sum())
-        if done:
-            episodes += done
-            falls += int(terminated.sum())
-            ep_len += m["Episode/length_s"] * done
-        for k, v in m.items():
-            if k.startswith(("Reward/", "Metrics/")):
-                sums[k] = sums.get(k, 0.0) + v
-    wall = time.perf_counter() - t0
-    means = {k: v / steps for k, v in sums.items()}
-    stats = {
-        "num_envs": num_envs,
-        "steps": steps,
-        "env_steps_per_s": num_envs * steps / wall,
-        "episodes_ended": episodes,
-        "falls": falls,
-        "mean_episode_length_s": ep_len / episodes if episodes else None,
-        **means,
-    }
-    print(f"\nrollout: {num_envs} envs x {steps} steps ({steps * env.cfg.policy_dt:.1f} s simulated), zero actions")
-    for k, v in stats.items():
-        print(f"  {k:<32} {v if isinstance(v, int) or v is None else f'{v:.4f}'}")
-    return stats
+
+def _train(run_dir: Path, lib_path: Path, init: Path | None, cfg: DemoCfg, *, device: str, seed: int):
+    from warploco.rl import presets
+    from warploco.rl import train as tr
+
+    tc = presets.get_preset("tiny")
+    tc.num_envs = cfg.num_envs
+    tc.max_env_steps = cfg.train_iterations * cfg.num_envs * tc.runner.num_steps_per_env
+    tc.runner.save_interval = cfg.train_iterations
+    if run_dir.exists():
+        import shutil
+
+        shutil.rmtree(run_dir)  # the demo starts afresh each time
+    return tr.train(tc, run_dir=run_dir, motions=lib_path, init=init, device=device, seed=seed)
+
+
+def _plot(csvs: dict[str, Path], out: Path) -> None:
+    import csv
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))
+    for name, path in csvs.items():
+        rows = list(csv.DictReader(open(path)))
+        x = [int(r["env_steps"]) for r in rows]
+        axes[0].plot(x, [float(r["mean_return"]) for r in rows], label=name)
+        axes[1].plot(x, [float(r["mean_episode_length"]) for r in rows], label=name)
+    axes[0].set(xlabel="env steps", ylabel="mean return")
+    axes[1].set(xlabel="env steps", ylabel="mean episode length [steps]")
+    axes[0].legend()
+    fig.suptitle("warploco demo (tiny preset, CPU): not a training result")
+    fig.tight_layout()
+    tmp = out.with_name(out.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    tmp.replace(out)
+
+
+def _video(rollout: Path, out: Path, *, enabled: bool) -> str:
+    if not enabled:
+        return "video: skipped (disabled)"
+    from warploco.export.video import NoGLBackendError, render_video
+
+    try:
+        render_video(rollout, out)
+    except NoGLBackendError as exc:
+        log.warning("video skipped: %s", exc)
+        return f"video: skipped ({exc})"
+    return "rollout.mp4"
+
+
+def _artefacts(out: Path) -> list[dict]:
+    rows = []
+    for p in sorted(out.rglob("*")):
+        if p.is_file() and p.suffix in OPEN_WITH and "events" not in p.name and p.parent.name != "git":
+            rows.append({"path": str(p), "bytes": p.stat().st_size, "open_with": OPEN_WITH[p.suffix]})
+    return rows

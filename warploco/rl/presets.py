@@ -125,7 +125,7 @@ def get_preset(name: str) -> TrainCfg:
             num_steps_per_env=8,
             save_interval=2,
             logger="tensorboard",
-            policy=PolicyCfg(actor_hidden_dims=(32, 32), critic_hidden_dims=(32, 32)),
+            policy=PolicyCfg(actor_hidden_dims=(64, 64), critic_hidden_dims=(64, 64)),
             algorithm=PPOCfg(num_learning_epochs=2, num_mini_batches=2),
         )
         return TrainCfg(preset=name, env=env, runner=runner, num_envs=8, max_env_steps=3 * 8 * 8, log_interval=8)
