@@ -20,6 +20,7 @@ def train(
     max_steps: int | None = None,
     device: str | None = None,
     time_limit_s: float | None = None,
+    nproc: int = 1,
 ) -> None:
     """Train a policy with PPO (rsl-rl) on the batched H1 env; writes checkpoints, train.csv, TensorBoard logs.
 
@@ -34,7 +35,10 @@ def train(
         max_steps: Override the preset's total env-step budget.
         device: `cpu`, `cuda:0`, ... (default: CUDA when present).
         time_limit_s: Stop with a checkpoint once this much wall time has passed (a job of a chain).
+        nproc: Processes to train on (data-parallel PPO): spawns `torchrun --standalone --nproc_per_node=NPROC`;
+            each rank steps num_envs / nproc envs on its own GPU (cuda:LOCAL_RANK), or the CPU with `--device cpu`.
     """
+    from warploco.rl import distributed as wl_dist
     from warploco.rl import presets
     from warploco.rl import train as _train
     from warploco.warp_setup import resolve_device
@@ -49,7 +53,16 @@ def train(
             raise ValueError(f"--max-steps must be >= 1, got {max_steps}")
         cfg.max_env_steps = max_steps
     run_dir = resume or out or Path("runs/train") / f"{preset}-s{seed}"
-    dev = resolve_device(device)
+    rank = wl_dist.from_env()
+    if nproc != 1:
+        if nproc < 1 or rank is not None:
+            raise ValueError(f"--nproc {nproc}: expected >= 1, and no --nproc inside torchrun (it sets the ranks)")
+        wl_dist.split_envs(cfg.num_envs, nproc)  # the error before any process starts
+        args = dict(preset=preset, out=run_dir if resume is None else None, motions=motions, init=init, resume=resume)
+        args.update(seed=seed, num_envs=num_envs, max_steps=max_steps, device=device, time_limit_s=time_limit_s)
+        wl_dist.spawn_train(nproc, args)
+        return
+    dev = wl_dist.rank_device(device, rank) if rank is not None else resolve_device(device)
     log.info(
         "train: preset %s, %d envs, budget %d env steps, device %s, run %s",
         preset,
@@ -68,6 +81,9 @@ def train(
         seed=seed,
         time_limit_s=time_limit_s,
     )
+    wl_dist.destroy_process_group()
+    if rank is not None and not rank.is_main:
+        return
     print(
         f"trained {r.iterations} PPO iterations = {r.env_steps} env steps ({r.wall_s:.1f} s training, "
         f"{r.steps_per_s:,.0f} env steps/s this call: collection {r.collect_s:.1f} s, update {r.learn_s:.1f} s)\n"

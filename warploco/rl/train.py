@@ -85,14 +85,30 @@ class TrainResult:
     """Collection time of this call [s]."""
     learn_s: float
     """PPO update time of this call [s]."""
+    world_size: int = 1
+    """Processes (ranks) that trained; ``env_steps`` and ``steps_per_s`` are totals over them."""
 
 
 class WarplocoRunner(OnPolicyRunner):
     """``OnPolicyRunner`` with atomic checkpoints carrying warploco metadata and training state,
-    sync-free episode bookkeeping, a per-iteration CSV, and an action-std guard."""
+    sync-free episode bookkeeping, a per-iteration CSV, and an action-std guard.
 
-    def __init__(self, env: RslRlVecEnv, cfg: TrainCfg, log_dir: Path | None, device: str, meta: dict) -> None:
+    With ``dist`` (:mod:`warploco.rl.distributed`), one rank of a data-parallel run: NCCL on
+    ``cuda:LOCAL_RANK`` or gloo on the CPU, advantages normalised over all ranks, the CSV's episode
+    statistics and env steps totals over the ranks, checkpoints (rank 0 only) holding every rank's state.
+    """
+
+    def __init__(
+        self, env: RslRlVecEnv, cfg: TrainCfg, log_dir: Path | None, device: str, meta: dict, dist=None
+    ) -> None:
+        self.dist = dist  # read by _configure_multi_gpu, which OnPolicyRunner.__init__ calls
+        self.world_size = dist.world_size if dist is not None else 1
+        self._rank_states: tuple[int, list] | None = None
         super().__init__(env, to_rsl_rl(cfg.runner), log_dir=str(log_dir) if log_dir else None, device=device)
+        if dist is not None:
+            from warploco.rl.distributed import normalize_advantages_globally
+
+            normalize_advantages_globally(self.alg)
         self.wl_cfg = cfg
         self.meta = meta
         self.updates = 0
@@ -115,6 +131,23 @@ class WarplocoRunner(OnPolicyRunner):
         self._rsl_log = self.logger.log
         self.logger.log = self._log
 
+    def _configure_multi_gpu(self) -> None:
+        """rsl-rl's multi-GPU setup from ``self.dist`` (not the environment), gloo on the CPU allowed."""
+        info = self.dist
+        self.gpu_world_size = self.world_size
+        self.is_distributed = info is not None
+        self.gpu_local_rank = info.local_rank if info is not None else 0
+        self.gpu_global_rank = info.rank if info is not None else 0
+        if info is None:
+            self.cfg["multi_gpu"] = None
+            return
+        from warploco.rl import distributed as wl_dist
+
+        if torch.device(self.device).type == "cuda" and self.device != f"cuda:{info.local_rank}":
+            raise ValueError(f"device {self.device} of rank {info.rank}: expected cuda:{info.local_rank} or cpu")
+        self.cfg["multi_gpu"] = {"global_rank": info.rank, "local_rank": info.local_rank, "world_size": info.world_size}
+        wl_dist.init_process_group(info, self.device)
+
     # -- per step / per iteration bookkeeping ------------------------------------------------------
 
     def _process_env_step(self, rewards, dones, extras, intrinsic_rewards=None) -> None:
@@ -136,11 +169,16 @@ class WarplocoRunner(OnPolicyRunner):
     def _log(self, **kw) -> None:
         mask = torch.stack(self._done_mask)
         rets, lens = torch.stack(self._done_ret)[mask], torch.stack(self._done_len)[mask]
-        n_done = int(mask.sum())  # the iteration's one host sync
-        self.logger.rewbuffer.extend(rets[-100:].tolist())
-        self.logger.lenbuffer.extend(lens[-100:].tolist())
-        errs = (self._err_sum / max(self._steps_in_it, 1)).tolist()
-        falls = float(self._falls)
+        if self.dist is None:
+            n_done = int(mask.sum())  # the iteration's one host sync
+            self.logger.rewbuffer.extend(rets[-100:].tolist())
+            self.logger.lenbuffer.extend(lens[-100:].tolist())
+            errs = (self._err_sum / max(self._steps_in_it, 1)).tolist()
+            falls = float(self._falls)
+        else:
+            from warploco.rl.distributed import episode_stats
+
+            n_done, falls, errs = episode_stats(self, mask, rets, lens)
         self._done_ret.clear(), self._done_len.clear(), self._done_mask.clear()
         self._err_sum.zero_(), self._falls.zero_()
         self._steps_in_it = 0
@@ -153,7 +191,7 @@ class WarplocoRunner(OnPolicyRunner):
         buf = self.logger
         row = {
             "iteration": self.updates,
-            "env_steps": self.updates * self.env.num_envs * self.cfg["num_steps_per_env"],
+            "env_steps": self.updates * self.env.num_envs * self.world_size * self.cfg["num_steps_per_env"],
             "wall_s": round(self.wall_s, 3),
             "mean_return": sum(buf.rewbuffer) / len(buf.rewbuffer) if buf.rewbuffer else math.nan,
             "mean_episode_length": sum(buf.lenbuffer) / len(buf.lenbuffer) if buf.lenbuffer else math.nan,
@@ -178,15 +216,31 @@ class WarplocoRunner(OnPolicyRunner):
             for k in ("lin_vel_error", "yaw_rate_error", "hand_pos_error", "fall_rate"):
                 self.logger.writer.add_scalar(f"Goal/{k}", row[k], kw["it"])
         self.last_row = row
+        if self.dist is not None and (kw["it"] % self.cfg["save_interval"] == 0 or kw["it"] == kw["total_it"] - 1):
+            # rsl-rl saves after this (rank 0 only): collect the other ranks' training state now
+            from warploco.rl.distributed import gather_to_main
+
+            self._rank_states = (self.updates, gather_to_main(self.training_state()))
 
     # -- checkpoints -------------------------------------------------------------------------------
 
     def save(self, path: str, infos: dict | None = None) -> None:
-        """Atomic rsl-rl checkpoint with ``infos["warploco"]`` = metadata + training state."""
+        """Atomic rsl-rl checkpoint with ``infos["warploco"]`` = metadata + training state.
+
+        Distributed: rank 0 writes, with ``state["world_size"]`` and ``state["rank_states"]`` (ranks
+        1.., gathered at the iteration's log); the other ranks write nothing."""
+        if self.dist is not None and not self.dist.is_main:
+            return
         path = str(Path(path).with_name(f"model_{self.updates}.pt"))  # named by PPO updates done
         saved = self.alg.save()
         saved["iter"] = self.current_learning_iteration
-        saved["infos"] = {**(infos or {}), "warploco": {**self.meta, "state": self.training_state()}}
+        state = self.training_state()
+        if self.dist is not None:
+            if self._rank_states is None or self._rank_states[0] != self.updates:
+                raise RuntimeError(f"no rank states gathered at update {self.updates} (save outside a save iteration)")
+            state["world_size"] = self.world_size
+            state["rank_states"] = self._rank_states[1][1:]
+        saved["infos"] = {**(infos or {}), "warploco": {**self.meta, "state": state}}
         ckpt_mod.atomic_torch_save(saved, Path(path))
 
     def training_state(self) -> dict:
@@ -206,6 +260,9 @@ class WarplocoRunner(OnPolicyRunner):
         }
 
     def load_training_state(self, state: dict) -> None:
+        from warploco.rl.distributed import state_of_rank
+
+        state = state_of_rank(state, self.dist)
         self.updates = int(state["updates"])
         self.wall_s = float(state["wall_s"])
         torch.set_rng_state(state["torch_rng"])
@@ -241,10 +298,12 @@ def build_runner(
     log_dir: Path | None,
     motions: Path | None = None,
     init: Path | None = None,
+    dist=None,
 ) -> WarplocoRunner:
-    """A :class:`WarplocoRunner` on ``vec_env`` with the checkpoint metadata of ``cfg``."""
+    """A :class:`WarplocoRunner` on ``vec_env`` with the checkpoint metadata of ``cfg`` (``dist``: this
+    process's :class:`~warploco.rl.distributed.RankInfo` in a distributed run; ``cfg.num_envs`` the total)."""
     meta = ckpt_mod.make_meta(cfg, motions=motions, init=init)
-    return WarplocoRunner(vec_env, cfg, log_dir, str(vec_env.device), meta)
+    return WarplocoRunner(vec_env, cfg, log_dir, str(vec_env.device), meta, dist=dist)
 
 
 def latest_checkpoint(run_dir: Path) -> Path:
@@ -278,15 +337,24 @@ def train(
         motions: Motion library (.npz) for the prior / hand goals / reference states.
         init: Pretrained actor (``warploco pretrain``'s ``actor.pt``) to start from.
         resume: Continue the run in ``run_dir`` from its newest checkpoint, exactly.
-        device: ``cpu`` or ``cuda:N``.
+        device: ``cpu`` or ``cuda:N`` (distributed: ``cpu`` or ``cuda:LOCAL_RANK``).
         seed: Seed of torch and of the env's random streams.
         time_limit_s: Stop (with a checkpoint) at the first chunk boundary after this many seconds.
         chunk_iterations: Iterations per ``learn`` call between time checks and checkpoints
             (default ``runner.save_interval``).
     """
     from warploco.imitation.motion_lib import MotionLibrary
+    from warploco.rl import distributed as wl_dist
 
     run_dir = Path(run_dir)
+    # under torchrun: one rank; cfg.num_envs is the total, the env streams those of the total-env run,
+    # the torch seed seed + rank, rank 0 alone writes the run folder (warploco.rl.distributed)
+    dist = wl_dist.from_env()
+    world, rank = (dist.world_size, dist.rank) if dist is not None else (1, 0)
+    main = rank == 0
+    n_local = wl_dist.split_envs(cfg.num_envs, world)
+    if dist is not None:
+        device = wl_dist.rank_device(device, dist)
     if cfg.needs_motion_lib and motions is None and cfg.env.prior.reference == "library":
         raise ValueError(f"preset {cfg.preset!r} needs a motion library (--motions lib.npz): its prior reads one")
     if motions is not None and not Path(motions).is_file():
@@ -303,11 +371,15 @@ def train(
     if lib is not None and cfg.env.prior.reference != "library":
         cfg.env.prior.reference = "library"
     cfg.env.seed = seed
-    torch.manual_seed(seed)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    vec_env = build_env(cfg, device=device, motion_lib=lib)
+    torch.manual_seed(seed + rank)
+    if main:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    vec_env = build_env(dataclasses.replace(cfg, num_envs=n_local), device=device, motion_lib=lib)
+    if dist is not None:
+        wl_dist.restream_env(vec_env.env, seed=seed, first=rank * n_local, total=cfg.num_envs)
     run_init = init if start is None else start.meta.get("init")
-    runner = build_runner(cfg, vec_env, log_dir=run_dir, motions=motions, init=run_init)
+    log_dir = run_dir if main else None
+    runner = build_runner(cfg, vec_env, log_dir=log_dir, motions=motions, init=run_init, dist=dist)
     if start is not None:
         runner.load(str(start.path), map_location=str(vec_env.device))
         runner.load_training_state(start.state)
@@ -315,11 +387,14 @@ def train(
             from warploco.rl.init import freeze_actor_normalizer
 
             freeze_actor_normalizer(runner)
-        _truncate_csv(runner.csv_path, runner.updates)
+        if main:
+            _truncate_csv(runner.csv_path, runner.updates)
         log.info("resumed %s at %d PPO updates (%d env steps)", start.path, runner.updates, start.env_steps)
     else:
         info = {"motions": str(motions) if motions else None, "init": str(init) if init else None}
-        _write_json(run_dir / "config.json", {"train": _cfg_dict(cfg), "seed": seed, "device": device, **info})
+        info.update(world_size=world, num_envs_per_rank=n_local)
+        if main:
+            _write_json(run_dir / "config.json", {"train": _cfg_dict(cfg), "seed": seed, "device": device, **info})
         if init is not None:
             from warploco.rl.init import apply_pretrained_actor
 
@@ -335,7 +410,8 @@ def train(
         n = min(chunk, total - runner.updates)
         runner.learn(n, init_at_random_ep_len=first)
         first = False
-        if time_limit_s is not None and time.perf_counter() - t_start >= time_limit_s and runner.updates < total:
+        late = time_limit_s is not None and time.perf_counter() - t_start >= time_limit_s
+        if wl_dist.any_rank(late) and runner.updates < total:  # every rank stops at the same chunk
             log.info("time limit %.0f s reached after %d updates; resume with --resume", time_limit_s, runner.updates)
             break
     wall_call = time.perf_counter() - t_start
@@ -351,11 +427,13 @@ def train(
         steps_per_s=steps_call / wall_call if wall_call > 0 else math.nan,
         collect_s=runner.collect_s,
         learn_s=runner.learn_s,
+        world_size=world,
     )
-    _write_json(
-        run_dir / "report.json",
-        {k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(result).items()},
-    )
+    if main:
+        _write_json(
+            run_dir / "report.json",
+            {k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(result).items()},
+        )
     return result
 
 
