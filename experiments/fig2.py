@@ -545,9 +545,11 @@ def main() -> None:
             raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(a, name)}")
     if a.min_job_s is None:
         a.min_job_s = 10.0 if a.tiny else 90.0
-    if a.measure_concurrency or a.bench_envs:
-        sys.exit(measure(a))
-    sys.exit(experiment(a))
+    try:
+        sys.exit(measure(a) if a.measure_concurrency or a.bench_envs else experiment(a))
+    except (ValueError, FileNotFoundError) as exc:  # bad input: one line, exit 2
+        log.error("%s", exc)
+        sys.exit(2)
 
 
 if __name__ == "__main__":

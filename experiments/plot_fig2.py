@@ -326,4 +326,8 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except (ValueError, FileNotFoundError) as exc:  # bad input: one line, exit 2
+        log.error("%s", exc)
+        raise SystemExit(2) from None
