@@ -8,9 +8,9 @@ process's torch generator; so the rollouts match and what remains is the gradien
 Tolerances. One minibatch: the update is the one-process update up to float32 summation order
 (a mean over 2 x 16 samples vs 32, the advantage/normaliser statistics as sums); Adam turns those
 ~1e-7 relative gradient differences into weight differences of at most ~lr * |dg| / (|g| + eps),
-and the second iteration acts with those weights: 1e-5 absolute on weights of O(0.1-1) bounds that
-with margin (measured: see the test). Two minibatches: the distributed minibatch k is the union of
-each rank's k-th shuffled half, not a uniform shuffle of the total batch, a difference of the same
+and the second iteration acts with those weights: 1e-5 (relative to 1 + |w|) bounds that with
+margin (measured: see the test). Two minibatches: the distributed minibatch k is the union of each
+rank's k-th shuffled half, not a uniform shuffle of the total batch, a difference of the same
 kind as another shuffle seed; the test checks that the distributed run is no farther from the
 one-process run than a one-process run with another shuffle seed is (times 3).
 
@@ -243,6 +243,13 @@ def test_rank_helpers():
         "--standalone",
         "--nproc_per_node=2",
     ]
+    full = {"env": {"a": 1}, "world_size": 2, "rank_states": [{"env": {"a": 2}}], "torch_rng": None}
+    assert d.state_of_rank(full, info) == {"env": {"a": 2}} and d.state_of_rank(full, d.RankInfo(0, 0, 2)) is full
+    with pytest.raises(ValueError, match="--nproc 2"):
+        d.state_of_rank(full, None)  # an exact resume needs the same world size
+    stripped = {**full, "env": None}
+    assert d.state_of_rank(stripped, None) is stripped  # no env state: any world size
+    assert torch.equal(d.state_of_rank(stripped, d.RankInfo(1, 1, 4))["torch_rng"], torch.get_rng_state())
     env = d.spawn_env({})
     assert env["NCCL_NVLS_ENABLE"] == "0" and env["TORCH_SYMM_MEM_DISABLE_MULTICAST"] == "1"
     assert env["NVSHMEM_DISABLE_NVLS"] == "1"
