@@ -189,7 +189,9 @@ def normalize_advantages_globally(alg) -> None:
             alg.normalize_advantage_per_mini_batch = False
         adv = alg.storage.advantages
         a64 = adv.double()
-        stats = torch.stack([a64.sum(), a64.square().sum(), torch.tensor(float(adv.numel()), device=adv.device)])
+        stats = torch.stack(
+            [a64.sum(), a64.square().sum(), torch.tensor(float(adv.numel()), dtype=torch.float64, device=adv.device)]
+        )
         torch.distributed.all_reduce(stats, op=torch.distributed.ReduceOp.SUM)
         count = stats[2]
         mean = stats[0] / count
