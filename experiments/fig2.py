@@ -1,7 +1,6 @@
 """Fig. 2 of the paper (AMASS-initialised PPO vs PPO from scratch) over seeds, and its ablations.
 
-    python experiments/fig2.py --out runs/fig2 --time-limit-s 540            # one job of the chain (GPU)
-    python experiments/fig2.py --out runs/fig2 --time-limit-s 540            # ... the same command continues
+    python experiments/fig2.py --out runs/fig2 --time-limit-s 540   # one job of the chain; the same command continues
     python experiments/fig2.py --out runs/fig2 --arms no_prior,no_fk,bc,bc_dagger,eq4   # ablations, same protocol
     python experiments/fig2.py --out runs/fig2c --measure-concurrency 1,2,3,4 --bench-envs 4096,8192
     python experiments/fig2.py --out /tmp/f2 --tiny --device cpu             # the whole thing at smoke size
@@ -20,20 +19,17 @@ the same env-step budget, seeds ``0..--seeds-1``)::
 
 The experiment folder ``--out``::
 
-    fig2.json                 manifest: arms -> run group, seeds, budget, eval interval, card, commit
-    motions.npz               training motions (--motions, or retargeted from --amass, or the repo's
-                              default set: synthetic + CMU clips, build_default_library)
-    pretrain/actor_*.pt       pretrained actors (bc, bc_dagger, no_fk; or --actor carried in)
-    runs/<group>/s<seed>/     rl/train.py's run folder (train.csv, model_<updates>.pt) + fig2_run.json,
-                              eval/evals.csv (one row per evaluated checkpoint) and eval/eval_<updates>.csv
-                              (the evaluation table of that checkpoint), worker.log
+    fig2.json              manifest: arms -> run group, seeds, budget, eval interval, jobs (card, commit)
+    motions.npz            training motions: --motions, or --amass retargeted, or the repo's set (synthetic + CMU)
+    pretrain/actor_*.pt    pretrained actors (bc, bc_dagger, no_fk; or --actor carried in)
+    runs/<group>/s<seed>/  rl/train.py's run folder (train.csv, model_<updates>.pt) + fig2_run.json, worker.log,
+                           eval/evals.csv (a row per evaluated checkpoint), eval/eval_<updates>.csv (its table)
 
 Each run is a worker process (this script with ``--worker``); ``--concurrent`` of them share the GPU.
 A job ends by ``--time-limit-s``: workers stop at a chunk boundary with a checkpoint (killed at the
 deadline + grace if one overruns; the CSV is truncated to the checkpoint on resume), evaluate their
 pending milestone checkpoints (every ``--eval-every`` env steps, rounded to whole chunks), and the
-next job resumes every unfinished run exactly. ``--measure-concurrency`` measures aggregate env
-steps/s for 1, 2, 3, ... concurrent runs and reports where it stops rising.
+next job resumes every unfinished run exactly. ``--measure-concurrency``: :func:`measure`.
 """
 
 from __future__ import annotations
@@ -50,6 +46,8 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+
+from plot_fig2 import read_csv, stops_rising, window_rate, write_csv  # experiments/ is this script's folder
 
 log = logging.getLogger("fig2")
 
@@ -77,7 +75,7 @@ ARMS: dict[str, Arm] = {
 }
 """Arm name -> configuration (see the module docstring). Arms with equal configurations share runs."""
 PROTOCOL_KEYS = ("tiny", "budget", "num_envs", "eval_iters", "chunk_iters", "eval_envs", "device_kind")
-"""Manifest fields a later job must agree with (otherwise the runs would not be one experiment)."""
+"""Manifest fields a later job must agree with (else the runs would not be one experiment)."""
 
 
 def run_groups(arms: list[str], existing: dict[str, str] | None = None) -> dict[str, str]:
@@ -90,35 +88,9 @@ def run_groups(arms: list[str], existing: dict[str, str] | None = None) -> dict[
     return {a: first.setdefault(ARMS[a], a) for a in arms}
 
 
-def updates_of(path: Path) -> int:
-    return int(re.fullmatch(r"model_(\d+)\.pt", path.name).group(1))
-
-
 def checkpoints(run: Path) -> dict[int, Path]:
-    """PPO updates -> checkpoint of a run folder."""
-    return {updates_of(p): p for p in run.glob("model_*.pt") if re.fullmatch(r"model_\d+\.pt", p.name)}
-
-
-def read_csv(path: Path) -> list[dict]:
-    import csv
-
-    if not path.exists():
-        return []
-    with open(path, newline="") as f:
-        return list(csv.DictReader(f))
-
-
-def write_csv(path: Path, rows: list[dict], fields: list[str]) -> None:
-    """Atomic CSV write (temp file + rename)."""
-    import csv
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
-        w.writeheader()
-        w.writerows(rows)
-    os.replace(tmp, path)
+    """PPO updates -> checkpoint (``model_<updates>.pt``) of a run folder."""
+    return {int(m.group(1)): p for p in run.glob("model_*.pt") if (m := re.fullmatch(r"model_(\d+)\.pt", p.name))}
 
 
 def write_json(path: Path, data: dict) -> None:
@@ -280,11 +252,8 @@ def prepare_actors(a, out: Path, motions: Path, kinds: set[str]) -> dict[str, Pa
 
 
 def git_commit() -> str:
-    try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=Path(__file__).parent)
-        return out.stdout.strip() or "unknown"
-    except OSError:
-        return "unknown"
+    git = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=Path(__file__).parent)
+    return git.stdout.strip() or "unknown"
 
 
 def protocol(a, device: str) -> dict:
@@ -368,7 +337,7 @@ def experiment(a) -> int:
 
     t0 = time.time()
     deadline = t0 + a.time_limit_s
-    device = resolve_device(a.device)
+    device = a.device = resolve_device(a.device)
     out = a.out
     out.mkdir(parents=True, exist_ok=True)
     proto = protocol(a, device)
@@ -420,24 +389,6 @@ def experiment(a) -> int:
     return 1 if job["failed"] else 0
 
 
-def window_rate(runs: list[tuple[list[dict], float]], warmup: int) -> tuple[float, float]:
-    """Aggregate env steps/s of runs over the window in which all of them trained, past ``warmup``
-    iterations each: ``(steps/s, window [s])``. ``runs``: (train.csv rows, unix time training ended);
-    a row's time is ``t_end - (wall_s of the last row - wall_s of the row)``."""
-    import numpy as np
-
-    curves = []
-    for rows, t_end in runs:
-        wall = np.array([float(r["wall_s"]) for r in rows])
-        curves.append((t_end - (wall[-1] - wall), np.array([float(r["env_steps"]) for r in rows])))
-    w0 = max(t[min(warmup, len(t) - 1)] for t, _ in curves)
-    w1 = min(t[-1] for t, _ in curves)
-    if w1 <= w0:
-        return math.nan, 0.0
-    steps = sum(np.interp(w1, t, s) - np.interp(w0, t, s) for t, s in curves)
-    return float(steps / (w1 - w0)), float(w1 - w0)
-
-
 def measure(a) -> int:
     """``--measure-concurrency``: N concurrent scratch runs of the experiment's preset and size, each
     ``--probe-iterations`` PPO iterations; aggregate env steps/s over the window all N trained
@@ -447,7 +398,7 @@ def measure(a) -> int:
     from warploco.rl import presets
     from warploco.warp_setup import resolve_device
 
-    device = resolve_device(a.device)
+    device = a.device = resolve_device(a.device)
     a.out.mkdir(parents=True, exist_ok=True)
     proto, motions = protocol(a, device), prepare_motions(a, a.out)
     iters = a.probe_iterations or (4 if a.tiny else 30)
@@ -471,7 +422,7 @@ def measure(a) -> int:
         ok = all(c == 0 for c in codes.values()) and len(codes) == n
         data = [(read_csv(r / "train.csv"), json.loads((r / "worker_times.json").read_text())["t_end"])
                 for r in runs if (r / "worker_times.json").exists()]  # fmt: skip
-        rate, window = window_rate(data, warmup=min(3, iters - 1)) if ok and data else (math.nan, 0.0)
+        rate, window = window_rate(data, warmup=min(3, max(iters - 2, 0))) if ok and data else (math.nan, 0.0)
         row = {"runs": n, "num_envs": num_envs, "aggregate_env_steps_per_s": rate, "window_s": window, "ok": ok}
         log.info("probe %s: %s", tag, row)
         return row
@@ -480,13 +431,8 @@ def measure(a) -> int:
         res["concurrency"].append(probe(n, proto["num_envs"], f"c{n}"))
         if not res["concurrency"][-1]["ok"]:
             break  # out of memory or a failure: more runs will not fit either
-    rows = [r for r in res["concurrency"] if r["ok"]]
-    best = rows[0] if rows else None
-    for r in rows[1:]:
-        if r["aggregate_env_steps_per_s"] <= 1.05 * best["aggregate_env_steps_per_s"]:
-            break
-        best = r
-    res["best_concurrent"] = best["runs"] if best else None
+    res["best_concurrent"] = stops_rising([(r["runs"], r["aggregate_env_steps_per_s"]) for r in res["concurrency"]
+                                           if r["ok"]])  # fmt: skip
     for n in [int(x) for x in (a.bench_envs or "").split(",") if x]:
         env_cfg = presets.env_preset("tiny" if a.tiny else "paper")
         env_cfg.prior.reference = "standing_pose"
@@ -540,11 +486,9 @@ def main() -> None:
         return
     if a.out is None:
         p.error("--out is required")
-    for name in ("seeds", "concurrent"):
-        if getattr(a, name) < 1:
-            raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(a, name)}")
-    if a.min_job_s is None:
-        a.min_job_s = 10.0 if a.tiny else 90.0
+    if a.seeds < 1 or a.concurrent < 1:
+        p.error(f"--seeds and --concurrent must be >= 1, got {a.seeds} and {a.concurrent}")
+    a.min_job_s = a.min_job_s if a.min_job_s is not None else (10.0 if a.tiny else 90.0)
     try:
         sys.exit(measure(a) if a.measure_concurrency or a.bench_envs else experiment(a))
     except (ValueError, FileNotFoundError) as exc:  # bad input: one line, exit 2

@@ -138,6 +138,33 @@ def ratio_ci(num: list[float | None], den: list[float | None], num_cens: list[fl
     return f"{r:.3g} [{math.exp(math.log(r) - h):.3g}, {math.exp(math.log(r) + h):.3g}]"
 
 
+def window_rate(runs: list[tuple[list[dict], float]], warmup: int) -> tuple[float, float]:
+    """Aggregate env steps/s of runs over the window in which all of them trained, past ``warmup``
+    iterations each: ``(steps/s, window [s])``. ``runs``: (train.csv rows, unix time training ended);
+    a row's time is ``t_end - (wall_s of the last row - wall_s of the row)``."""
+    curves = []
+    for rows, t_end in runs:
+        wall = np.array([float(r["wall_s"]) for r in rows])
+        curves.append((t_end - (wall[-1] - wall), np.array([float(r["env_steps"]) for r in rows])))
+    w0 = max(t[min(warmup, len(t) - 1)] for t, _ in curves)
+    w1 = min(t[-1] for t, _ in curves)
+    if w1 <= w0:
+        return math.nan, 0.0
+    steps = sum(np.interp(w1, t, s) - np.interp(w0, t, s) for t, s in curves)
+    return float(steps / (w1 - w0)), float(w1 - w0)
+
+
+def stops_rising(rates: list[tuple[int, float]], gain: float = 0.05) -> int | None:
+    """The concurrency after which aggregate throughput stops rising: walking up ``(runs, env steps/s)``
+    (ascending runs), the last count before the first one that gains less than ``gain`` (None: no rates)."""
+    best = rates[0] if rates else None
+    for r in rates[1:]:
+        if not r[1] > (1 + gain) * best[1]:
+            break
+        best = r
+    return best[0] if best else None
+
+
 # ------------------------------------------------------------------------------------------------
 # Reading runs
 
@@ -285,6 +312,8 @@ def plot(arms: dict[str, list[dict]], max_len: float, path: Path, title: str) ->
 
 
 def write_csv(path: Path, rows: list[dict], fields: list[str]) -> None:
+    """Atomic CSV write (temp file + rename); creates the folder."""
+    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")

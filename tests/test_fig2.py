@@ -168,8 +168,27 @@ def test_arm_groups_and_concurrency_window(tmp_path):
     # two runs at 100 and 300 env steps/s, overlapping on [t = 5, 10]: 400 env steps/s over 5 s
     rows_a = [{"wall_s": w, "env_steps": 100 * w} for w in range(0, 11)]  # ends at t = 10
     rows_b = [{"wall_s": w, "env_steps": 300 * w} for w in range(0, 11)]  # ends at t = 15
-    rate, window = fig2.window_rate([(rows_a, 10.0), (rows_b, 15.0)], warmup=0)
+    rate, window = P.window_rate([(rows_a, 10.0), (rows_b, 15.0)], warmup=0)
     assert (rate, window) == pytest.approx((400.0, 5.0))
-    assert math.isnan(fig2.window_rate([(rows_a, 10.0), (rows_b, 30.0)], warmup=0)[0])  # no overlap
+    assert math.isnan(P.window_rate([(rows_a, 10.0), (rows_b, 30.0)], warmup=0)[0])  # no overlap
     with pytest.raises(FileNotFoundError, match="fig2.json"):
         P.load_experiment(tmp_path, None)
+    assert P.stops_rising([(1, 100.0), (2, 180.0), (3, 185.0), (4, 300.0)]) == 2  # +3 % at 3 runs: stop
+    assert P.stops_rising([(1, 100.0), (2, 90.0)]) == 1 and P.stops_rising([]) is None
+
+
+def test_tiny_concurrency_probe(tmp_path):
+    lib = small_library().save(tmp_path / "lib.npz")
+    cmd = [sys.executable, str(EXP / "fig2.py"), "--out", str(tmp_path / "c"), "--tiny", "--device", "cpu",
+           "--motions", str(lib), "--measure-concurrency", "1,2", "--probe-iterations", "6"]  # fmt: skip
+    r = subprocess.run(cmd, capture_output=True, text=True, cwd=EXP.parent, timeout=180)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    res = json.loads((tmp_path / "c" / "throughput.json").read_text())
+    assert [c["runs"] for c in res["concurrency"]] == [1, 2] and all(c["ok"] for c in res["concurrency"])
+    one, two = res["concurrency"]
+    assert one["aggregate_env_steps_per_s"] > 0 and one["window_s"] > 0
+    # two tiny runs (about a second of training each) may not overlap on 2 shared cores: then no rate
+    assert two["aggregate_env_steps_per_s"] > 0 or (
+        math.isnan(two["aggregate_env_steps_per_s"]) and not two["window_s"]
+    )
+    assert res["best_concurrent"] in (1, 2) and "stops rising after" in r.stdout
