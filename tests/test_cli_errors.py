@@ -36,7 +36,7 @@ def _cases(d):
         (["bench", "--device", "foo", "--num-envs", "2"], "device 'foo'"),
         (["synth", "--out", f], "Not a directory"),
         (["assets", "--out", f], "File exists"),
-        (["demo", "--num-envs", "0", "--out", str(d / "demo")], "num_envs and steps must be > 0"),
+        (["demo", "--num-envs", "0", "--out", str(d / "demo")], "num_envs must be > 0"),
         (["demo", "--device", "foo", "--out", str(d / "demo")], "device 'foo'"),
         (["export-usd", str(d / "missing.npz"), "--out", str(d / "o.usda")], "missing.npz does not exist"),
         (["export-usd", str(d / "v2.npz"), "--out", str(d / "o.usda")], "field 'format_version': expected 1, got 2"),

@@ -64,8 +64,11 @@ def run(*, device: str | None, out: Path, seed: int = 0, cfg: DemoCfg | None = N
     from warploco.warp_setup import resolve_device
 
     cfg = cfg or DemoCfg()
-    if cfg.num_envs <= 0 or cfg.train_iterations <= 0 or cfg.eval_envs <= 0:
-        raise ValueError(f"demo sizes must be > 0, got {cfg}")
+    for name in ("num_envs", "train_iterations", "eval_envs", "pretrain_epochs", "dagger_envs"):
+        if getattr(cfg, name) <= 0:
+            raise ValueError(f"demo: {name} must be > 0, got {getattr(cfg, name)}")
+    if not cfg.eval_horizon_s > 0:
+        raise ValueError(f"demo: eval_horizon_s must be > 0 s, got {cfg.eval_horizon_s}")
     device = resolve_device(device)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
