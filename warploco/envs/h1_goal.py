@@ -237,8 +237,12 @@ class H1GoalEnv:
             hand = k_cmd.default_hand_targets(c.num_hand_targets, c.hand_target_seed, joint_radius=c.hand_joint_radius)
             ref_qpos, ref_qvel = stand_qpos, np.zeros((1, self.mj_model.nv))
             ref_ee_h = _standing_ee_heading(self.mj_model)
-        # Easiest goals first: the hand curriculum draws from the first fraction of the set.
-        hand = k_cmd.order_by_distance(np.asarray(hand), k_cmd.default_hand_positions())
+        # Easiest goals first: the hand curriculum draws from the first fraction of the set, ordered
+        # by distance from the typical hands: the library's median pair (where a human holds them,
+        # and where the motion prior pulls the arms), else the default pose's hands.
+        hand = np.asarray(hand)
+        centre = np.median(hand, axis=0) if motion_lib is not None else k_cmd.default_hand_positions()
+        hand = k_cmd.order_by_distance(hand, centre)
         self.hand_targets = wp.array(np.asarray(hand, np.float32), dtype=wp.vec3)
         self._curriculum_step = 0
         self._hand_fraction_value = self._hand_fraction_at(0)
