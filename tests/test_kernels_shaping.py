@@ -56,7 +56,7 @@ def _np_shaping(x, cfg, dt):
     cols = {
         "upright": -(g[:, 0] ** 2 + g[:, 1] ** 2),
         "base_height": -((f["qpos"][:, 2] - cfg.base_height_target) ** 2),
-        "lin_vel_z": -f["qvel"][:, 2] ** 2,
+        "lin_vel_z": -(f["qvel"][:, 2] ** 2),
         "ang_vel_xy": -(om[:, 0] ** 2 + om[:, 1] ** 2),
         "feet_air_time": air,
         "foot_slip": -slip,
