@@ -187,10 +187,10 @@ def test_foot_contacts_from_a_contact_list(cpu):
 
 def test_env_foot_contacts_match_c_mujoco():
     """Envs standing in the default pose have both feet down, as C MuJoCo's contact list of the same state says."""
+    import torch
+
     from warploco.envs.h1_goal import H1GoalEnv
     from warploco.rl.presets import env_preset
-
-    import torch
 
     cfg = env_preset("paper")
     cfg.prior.reference = "standing_pose"
