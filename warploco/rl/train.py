@@ -127,6 +127,9 @@ class WarplocoRunner(OnPolicyRunner):
         self._falls = torch.zeros((), device=dev)
         self._steps_in_it = 0
         self._t0 = None
+        # Checkpoints come from the chunked learn() calls of train() (each saves at its end); rsl-rl's
+        # own periodic save inside learn() would duplicate them under other names.
+        self.cfg["save_interval"] = 1 << 62
         self.logger.process_env_step = self._process_env_step  # sync-free replacement
         self._rsl_log = self.logger.log
         self.logger.log = self._log
