@@ -111,8 +111,9 @@ class RetargetConfig:
     keypoints: tuple[KeyPoint, ...] = H1_KEYPOINTS
     scale_bones: tuple[str, ...] = ("left_knee", "right_knee", "left_ankle", "right_ankle")
     """Key points whose rest bone (parent -> point) fits the global scale (thigh and shank)."""
-    iterations: int = 25
-    """LM iterations of the first IK pass."""
+    iterations: int = 20
+    """LM iterations of the first IK pass (20 and 25 give the same report to 0.01 mm on the 16
+    synthetic + real clips; 20 is 5 % faster)."""
     refine_iterations: int = 10
     """LM iterations of the second pass (warm-started from the smoothed first pass)."""
     reg_default: float = 1.0e-4
