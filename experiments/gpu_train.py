@@ -1,7 +1,7 @@
 """One GPU job of PPO training (a link of a resumable chain), then the evaluation table.
 
-    python experiments/gpu_train.py --out $OUT --run /tmp/run --motions runs/lib/synthetic.npz \
-        --preset paper --time-limit-s 400 [--bench-collisions] [--resume-from ckpt.pt]
+    python experiments/gpu_train.py --out $OUT --run /tmp/run --preset paper --time-limit-s 400 \
+        [--motions lib.npz] [--bench-collisions] [--resume-from ckpt.pt]
 
 1. (``--bench-collisions``) env steps/s of the preset's env with and without leg self-collisions.
 2. Train (or resume the run in ``--run``; ``--resume-from`` seeds a fresh ``--run`` with a
@@ -25,7 +25,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--run", type=Path, default=Path("/tmp/run"))
-    p.add_argument("--motions", type=Path, default=None)
+    p.add_argument("--motions", type=Path, default=None, help="motion library (default: build the repo's set)")
     p.add_argument("--init", type=Path, default=None)
     p.add_argument("--preset", default="paper")
     p.add_argument("--seed", type=int, default=0)
@@ -64,6 +64,11 @@ def main() -> None:
         summary["bench_env_steps_per_s"] = rows
         summary["leg_collision_cost_pct"] = 100 * (rows["leg_collisions=False"] / rows["leg_collisions=True"] - 1)
         logging.info("env bench: %s", rows)
+    if a.motions is None and cfg.needs_motion_lib:  # the repo's motion set, built here (seconds)
+        from warploco.imitation.default_set import build_default_library
+
+        a.motions = build_default_library(a.out.parent / "default_motions.npz", device=a.device)
+        summary["motions"] = str(a.motions)
     resume = any(a.run.glob("model_*.pt"))
     if not resume and a.resume_from is not None:
         a.run.mkdir(parents=True, exist_ok=True)
