@@ -19,6 +19,12 @@ def test_build_default_library(tmp_path, cpu):
     formats = {c["name"]: (c["format"], c["rig"]) for c in report["clips"]}
     assert formats["cmu_131_01_start_walk_stop_3dsmax"] == ("bvh", "cmu_3dsmax")
     assert formats["Synthetic/walk_1p0_poses"] == ("smplh", "smpl")
+    in_lib = dict(zip(lib.clip_names, zip(lib.clip_formats, lib.clip_rigs, strict=True), strict=True))
+    assert in_lib == formats  # the motion library records each clip's source format and rig too
+    import dataclasses
+
+    with pytest.raises(ValueError, match="clip_rigs"):
+        dataclasses.replace(lib, clip_rigs=lib.clip_rigs[:1])
     assert report["summary"]["limit_violations"] == 0 and report["summary"]["penetration"] <= 0.01
     with pytest.raises(ValueError, match="must be an .npz"):
         default_set.build_default_library(tmp_path / "lib.txt", device=cpu)

@@ -10,6 +10,8 @@ All clips share one frame rate; their frames are concatenated (clip ``c`` owns t
 ``body_names``                (4,)             :data:`warploco.robot.END_EFFECTOR_SITES`
 ``clip_names``                (C,)             clip names (e.g. ``CMU/07/07_01_poses``)
 ``clip_sources``              (C,)             source files
+``clip_formats``/``clip_rigs``  (C,)             optional: each clip's source format (``smplh``, ``smplx``,
+                                               ``bvh``) and skeleton rig (``smpl``, ``cmu_cgspeed``, ...)
 ``clip_start``/``clip_length`` (C,) int64      first global frame / number of frames (>= 2)
 ``q``                         (T, 19)          joint angles [rad]
 ``qd``                        (T, 19)          joint velocities [rad/s] (finite differences)
@@ -73,6 +75,10 @@ class MotionLibrary:
     body_pos: np.ndarray
     metrics: dict[str, np.ndarray] = field(default_factory=dict)
     """Per-clip quality numbers, each (C,) float64 (e.g. ``kp_err_mean`` [m])."""
+    clip_formats: tuple[str, ...] = ()
+    """Per clip, the source format (``smplh`` / ``smplx`` / ``bvh``); empty when not recorded."""
+    clip_rigs: tuple[str, ...] = ()
+    """Per clip, the source skeleton rig (``smpl`` or a BVH rig name); empty when not recorded."""
 
     def __post_init__(self) -> None:
         _validate(self, _ANON)
@@ -151,6 +157,8 @@ class MotionLibrary:
         root_quat: np.ndarray,
         metrics: dict[str, np.ndarray] | None = None,
         fk_model=None,
+        clip_formats: Sequence[str] = (),
+        clip_rigs: Sequence[str] = (),
     ) -> MotionLibrary:
         """Build a library from positions only: velocities by finite differences per clip and
         ``body_pos`` by forward kinematics (:mod:`warploco.kernels.fk`, end-effector sites).
@@ -196,6 +204,8 @@ class MotionLibrary:
             root_ang_vel=ang,
             body_pos=body_pos,
             metrics={k: np.asarray(v, dtype=np.float64) for k, v in (metrics or {}).items()},
+            clip_formats=tuple(clip_formats),
+            clip_rigs=tuple(clip_rigs),
         )
 
     # ---- file I/O ------------------------------------------------------------------------
@@ -209,6 +219,7 @@ class MotionLibrary:
             "body_names": np.array(self.body_names, dtype=str),
             "clip_names": np.array(self.clip_names, dtype=str),
             "clip_sources": np.array(self.clip_sources, dtype=str),
+            **{k: np.array(getattr(self, k), dtype=str) for k in ("clip_formats", "clip_rigs") if getattr(self, k)},
             "clip_start": self.clip_start,
             "clip_length": self.clip_length,
             **{k: getattr(self, k) for k in _FRAME_FIELDS},
@@ -264,6 +275,12 @@ class MotionLibrary:
             if arr.ndim != 1 or arr.dtype.kind != "U":
                 raise ValueError(f"{path}: field '{key}': expected a 1-D string array, got {arr.dtype} {arr.shape}")
             strings[key] = tuple(str(s) for s in arr)
+        for key in ("clip_formats", "clip_rigs"):  # optional (files written before they existed)
+            if key in fields:
+                arr = fields[key]
+                if arr.ndim != 1 or arr.dtype.kind != "U":
+                    raise ValueError(f"{path}: field '{key}': expected a 1-D string array, got {arr.dtype} {arr.shape}")
+                strings[key] = tuple(str(s) for s in arr)
         fps = need("fps")
         if fps.shape != () or fps.dtype.kind not in "fiu":
             raise ValueError(f"{path}: field 'fps': expected a scalar, got {fps.dtype} {fps.shape}")
@@ -286,6 +303,9 @@ def _validate(lib: MotionLibrary, where: str) -> None:
         fail("clip_names", "the library has no clips")
     if len(lib.clip_sources) != c:
         fail("clip_sources", f"expected {c} entries (one per clip), got {len(lib.clip_sources)}")
+    for key in ("clip_formats", "clip_rigs"):
+        if len(getattr(lib, key)) not in (0, c):
+            fail(key, f"expected {c} entries (one per clip) or none, got {len(getattr(lib, key))}")
     for key in ("clip_start", "clip_length"):
         arr = np.asarray(getattr(lib, key))
         if arr.shape != (c,) or arr.dtype.kind not in "iu":

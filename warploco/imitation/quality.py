@@ -115,7 +115,13 @@ def floor_level(z: np.ndarray, slow: np.ndarray, fps: float, *, window: float = 
 
 
 def foot_skate(foot_pos: np.ndarray, fps: float, stance: np.ndarray) -> float:
-    """Mean horizontal speed [m/s] of foot points over the given stance frames (0.0 if there are none).
+    """Mean horizontal sliding speed [m/s] of foot points while they should be still (0.0 if never).
+
+    The speed of a point between two consecutive frames that are both in ``stance``:
+    |x_xy[t+1] - x_xy[t]| * fps, averaged over all such frame pairs. Only displacements inside a
+    contact run count: a central difference at a run's first or last frame would reach into the
+    swing frame beside it and count the foot's approach or lift-off as sliding (on the synthetic
+    walks that edge term was 14-18 cm/s on the robot against 0.6 cm/s inside the runs).
 
     Args:
         foot_pos: (T >= 2, F, 3) world positions [m], z up.
@@ -129,8 +135,11 @@ def foot_skate(foot_pos: np.ndarray, fps: float, stance: np.ndarray) -> float:
     stance = np.asarray(stance, dtype=bool)
     if stance.shape != foot_pos.shape[:2]:
         raise ValueError(f"foot_skate: stance shape {stance.shape}, expected {foot_pos.shape[:2]}")
-    v = horizontal_speed(foot_pos, fps)
-    return float(v[stance].mean()) if stance.any() else 0.0
+    both = stance[1:] & stance[:-1]
+    if not both.any():
+        return 0.0
+    step = np.linalg.norm(np.diff(foot_pos[..., :2], axis=0), axis=-1) * fps  # (T - 1, F)
+    return float(step[both].mean())
 
 
 def foot_contacts(

@@ -531,6 +531,8 @@ def retarget_motions(
             root_quat=np.concatenate([k[2] for k in kept]),
             metrics={k: np.array([c[k] for c in report["clips"]], dtype=np.float64) for k in keys},
             fk_model=fk.fk_model(device=device),
+            clip_formats=[c.info.get("format", "") for c, *_ in kept],
+            clip_rigs=[c.info.get("rig", "") for c, *_ in kept],
         )
         report["summary"] = quality.summarize(report["clips"])
     total = time.perf_counter() - t_start
