@@ -46,7 +46,8 @@ Metrics of one clip (:func:`clip_metrics`):
   by construction; a generator's planting is tested independently (``tests/test_synthetic.py``).
 - ``penetration`` [m]: depth of the lowest robot geom point below the floor z = 0 (:class:`RobotGeoms`).
 
-Speeds are central differences (one-sided at the clip ends) of the horizontal positions.
+Speeds are central differences (one-sided at the clip ends) of the horizontal positions, except the
+foot skate, which uses the displacement between consecutive contact frames (:func:`foot_skate`).
 """
 
 from __future__ import annotations
