@@ -112,10 +112,11 @@ class RetargetConfig:
     scale_bones: tuple[str, ...] = ("left_knee", "right_knee", "left_ankle", "right_ankle")
     """Key points whose rest bone (parent -> point) fits the global scale (thigh and shank)."""
     iterations: int = 20
-    """LM iterations of the first IK pass (20 and 25 give the same report to 0.01 mm on the 16
-    synthetic + real clips; 20 is 5 % faster)."""
-    refine_iterations: int = 10
-    """LM iterations of the second pass (warm-started from the smoothed first pass)."""
+    """LM iterations of the first IK pass."""
+    refine_iterations: int = 8
+    """LM iterations of the second pass (warm-started from the smoothed first pass). (20, 8) instead of
+    (25, 10) changes the 16 synthetic + real clips' mean errors by < 0.01 mm and one clip's maximum
+    key-point error by 3 mm, and is 8 % faster."""
     reg_default: float = 1.0e-4
     """First pass: pull toward the default pose [1/rad^2] (resolves redundancy, e.g. a straight arm's yaw)."""
     reg_smooth: float = 1.0e-2
