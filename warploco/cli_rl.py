@@ -115,6 +115,7 @@ def eval(  # noqa: A001 (the subcommand's name)
         record: Also write a rollout .npz (qpos, body poses, goals, actions at 50 Hz) of the first envs.
         record_envs: Envs in the rollout.
     """
+    from warploco.atomic import write_text_atomic
     from warploco.rl import evaluate as _eval
     from warploco.warp_setup import resolve_device
 
@@ -135,7 +136,7 @@ def eval(  # noqa: A001 (the subcommand's name)
     print(_eval.format_table(r.table))
     print(f"walks on command (vel < 0.25 m/s, yaw < 0.3 rad/s, falls < 5 %, length >= 90 %): {r.walks_on_command}")
     summary = out.with_suffix(".json")
-    summary.write_text(json.dumps({**_eval.result_dict(r), "checkpoint": str(checkpoint)}, indent=2))
+    write_text_atomic(summary, json.dumps({**_eval.result_dict(r), "checkpoint": str(checkpoint)}, indent=2) + "\n")
     log.info("wrote %s and %s%s", out, summary, f" and {r.rollout_path}" if r.rollout_path else "")
 
 

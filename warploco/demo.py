@@ -202,10 +202,11 @@ def _plot(csvs: dict[str, Path], out: Path) -> None:
     axes[0].legend()
     fig.suptitle("warploco demo (tiny preset, CPU): not a training result")
     fig.tight_layout()
-    tmp = out.with_name(out.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=100)
+    from warploco.atomic import atomic_path
+
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, dpi=100)
     plt.close(fig)
-    tmp.replace(out)
 
 
 def _video(rollout: Path, out: Path, *, enabled: bool) -> str:

@@ -18,12 +18,11 @@ import dataclasses
 import enum
 import functools
 import math
-import os
-import tempfile
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
+
+from warploco.atomic import write_text_atomic  # noqa: F401 (re-exported: asset writers import it from here)
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
@@ -816,21 +815,3 @@ def lowest_geom_point(m, d, geom_ids=None) -> float:
 def compile_model(desc: RobotDescription = H1, options: SpecOptions = SpecOptions()):
     """``build_spec(desc, options).compile()``: a C MuJoCo ``MjModel``."""
     return build_spec(desc, options).compile()
-
-
-def write_text_atomic(path: str | os.PathLike, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file in the same folder and a rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name, suffix=".tmp")
-    try:
-        # mkstemp creates the file 0600; give it the mode an ordinary write would (umask applied).
-        umask = os.umask(0)
-        os.umask(umask)
-        os.fchmod(fd, 0o666 & ~umask)
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise

@@ -19,13 +19,14 @@ import dataclasses
 import json
 import logging
 import os
-import tempfile
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from warploco.atomic import atomic_path
 
 FORMAT = "warploco-policy"
 """Value of the sidecar's ``format`` field."""
@@ -219,14 +220,8 @@ def export_policy(
     actor = build_actor(ckpt, device="cpu")
     spec = policy_spec(ckpt)
 
-    tmps: list[tuple[Path, Path]] = []
-    try:
-        for final in (out, ts, side):
-            final.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(dir=final.parent, prefix="." + final.stem + ".", suffix=final.suffix)
-            os.close(fd)
-            tmps.append((Path(tmp), final))
-        (onnx_tmp, _), (ts_tmp, _), (side_tmp, _) = tmps
+    # all three are renamed only once all three are written (an error removes every temp file)
+    with atomic_path(out) as onnx_tmp, atomic_path(ts) as ts_tmp, atomic_path(side) as side_tmp:
         onnx_model = actor.as_onnx(verbose=False).cpu().eval()
         dummy = torch.zeros(2, spec.obs_dim)
         with warnings.catch_warnings():  # torch's deprecation notices about TorchScript and pytree internals
@@ -234,15 +229,6 @@ def export_policy(
             warnings.simplefilter("ignore", FutureWarning)
             _export_models(onnx_model, actor.as_jit().cpu().eval(), dummy, spec, onnx_tmp, ts_tmp)
         side_tmp.write_text(spec.to_json(), encoding="utf-8")
-        mask = os.umask(0)
-        os.umask(mask)
-        for tmp, final in tmps:
-            os.chmod(tmp, 0o666 & ~mask)
-            os.replace(tmp, final)
-    except BaseException:
-        for tmp, _ in tmps:
-            tmp.unlink(missing_ok=True)
-        raise
     return PolicyExport(onnx=out, torchscript=ts, sidecar=side)
 
 

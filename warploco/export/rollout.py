@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import functools
 import os
-import tempfile
 import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -42,6 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
+from warploco.atomic import atomic_path
 from warploco.robot import JOINT_NAMES, NUM_JOINTS
 
 FORMAT = "warploco-rollout"
@@ -246,18 +246,8 @@ def write_rollout(
         body_quat=quat,
         hand_target_w=hand_targets_world(arrays["qpos"], arrays["command"]),
     )
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name, suffix=".tmp")
-    try:
-        umask = os.umask(0)  # mkstemp creates 0600; give the file an ordinary write's mode
-        os.umask(umask)
-        os.fchmod(fd, 0o666 & ~umask)
-        with os.fdopen(fd, "wb") as f:
-            np.savez_compressed(f, **{k: arrays[k] for k in REQUIRED_FIELDS})
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        np.savez_compressed(f, **{k: arrays[k] for k in REQUIRED_FIELDS})
     return path
 
 

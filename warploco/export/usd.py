@@ -29,13 +29,13 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from warploco.atomic import atomic_path
 from warploco.export.rollout import Rollout, RolloutError, load_rollout
 
 ROOT_PATH = "/World"
@@ -123,10 +123,8 @@ def export_usd(
         rollout = load_rollout(rollout, required_bodies=bodies)
     cols = _env_columns(rollout, envs)
 
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix="." + out.stem + ".", suffix=out.suffix)
-    os.close(fd)
-    try:
+    with atomic_path(out) as path:
+        tmp = str(path)
         layer = Sdf.Layer.CreateNew(tmp)
         if layer is None:
             raise OSError(f"could not create {tmp}")
@@ -139,18 +137,7 @@ def export_usd(
                 raise OSError(f"could not write {tmp}")
         else:
             stage.GetRootLayer().Save()
-        os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return out
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def _env_columns(rollout: Rollout, envs: Sequence[int] | None) -> list[int]:

@@ -23,13 +23,13 @@ import logging
 import os
 import subprocess
 import sys
-import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
+from warploco.atomic import atomic_path
 from warploco.export.rollout import Rollout, load_rollout
 
 log = logging.getLogger(__name__)
@@ -111,18 +111,8 @@ def render_video(rollout: Rollout | str | os.PathLike, out: str | os.PathLike, *
     cfg.validate(r.num_envs, str(r.path))
     if out.suffix.lower() == ".mp4" and importlib.util.find_spec("imageio_ffmpeg") is None:
         raise RuntimeError("MP4 output needs imageio-ffmpeg (pip install imageio-ffmpeg), or write a .gif")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix="." + out.stem + ".", suffix=out.suffix)
-    os.close(fd)
-    try:
-        _render_in_child(Path(r.path), Path(tmp), cfg)
-        mask = os.umask(0)
-        os.umask(mask)
-        os.chmod(tmp, 0o666 & ~mask)
-        os.replace(tmp, out)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(out) as tmp:
+        _render_in_child(Path(r.path), tmp, cfg)
     return out
 
 

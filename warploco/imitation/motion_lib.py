@@ -31,7 +31,6 @@ Velocities are central finite differences inside a clip, one-sided at its ends.
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -39,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from warploco import rotations as rot
+from warploco.atomic import atomic_path
 
 FORMAT_VERSION = 1
 """Version of the file layout written by :meth:`MotionLibrary.save`."""
@@ -225,18 +225,8 @@ class MotionLibrary:
             **{k: getattr(self, k) for k in _FRAME_FIELDS},
             **{f"metric_{k}": v for k, v in self.metrics.items()},
         }
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name, suffix=".tmp")
-        try:
-            umask = os.umask(0)  # mkstemp creates 0600; give the file an ordinary write's mode
-            os.umask(umask)
-            os.fchmod(fd, 0o666 & ~umask)
-            with os.fdopen(fd, "wb") as f:
-                np.savez(f, **arrays)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        with atomic_path(path) as tmp, open(tmp, "wb") as f:
+            np.savez(f, **arrays)
         return path
 
     @classmethod

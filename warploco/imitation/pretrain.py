@@ -41,7 +41,6 @@ from __future__ import annotations
 import dataclasses
 import logging
 import os
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -52,12 +51,13 @@ from tensordict import TensorDict
 
 from warploco import robot
 from warploco import rotations as rot
+from warploco.atomic import atomic_path
 from warploco.config import EnvCfg, ObservationCfg
 from warploco.imitation.fk_torch import torch_device
 from warploco.imitation.motion_lib import MotionLibrary, heading
 from warploco.kernels import commands as k_cmd
 from warploco.kernels import observations as k_obs
-from warploco.rl.config import PolicyCfg, RunnerCfg, to_rsl_rl
+from warploco.rl.config import PolicyCfg, RunnerCfg
 from warploco.warp_setup import init_warp
 
 log = logging.getLogger(__name__)
@@ -302,14 +302,9 @@ def reference_samples(
 def build_actor(policy_cfg: PolicyCfg | None = None, *, device: str | torch.device = "cpu"):
     """rsl-rl ``MLPModel`` exactly as ``OnPolicyRunner`` builds ``runner.alg.actor`` from
     ``to_rsl_rl(RunnerCfg(policy=policy_cfg))`` for the env's 72-entry policy observation and 19 actions."""
-    from rsl_rl.models import MLPModel
+    from warploco.rl.checkpoint import make_actor
 
-    cfg = RunnerCfg(policy=policy_cfg or PolicyCfg())
-    actor_cfg = dict(to_rsl_rl(cfg)["actor"])
-    if actor_cfg.pop("class_name") != "MLPModel":
-        raise ValueError("build_actor: only rsl-rl's MLPModel actor is supported")
-    obs = TensorDict({"policy": torch.zeros(1, k_obs.POLICY_OBS_DIM)}, batch_size=[1])
-    return MLPModel(obs, {"actor": ["policy"]}, "actor", robot.NUM_JOINTS, **actor_cfg).to(device)
+    return make_actor(RunnerCfg(policy=policy_cfg or PolicyCfg()), device=str(device))
 
 
 def act(actor, obs: torch.Tensor) -> torch.Tensor:
@@ -458,15 +453,8 @@ def save_actor(path: str | os.PathLike, actor, *, policy_cfg: PolicyCfg, env_cfg
         "observation_cfg": to_dict(env_cfg.observations),
         "meta": meta,
     }
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(ckpt, f)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp:
+        torch.save(ckpt, tmp)
     return path
 
 

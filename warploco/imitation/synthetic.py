@@ -29,14 +29,13 @@ Frames: world z up, x forward at heading 0, metres, radians. The foot skate of a
 from __future__ import annotations
 
 import logging
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from warploco import rotations as rot
+from warploco.atomic import atomic_path
 from warploco.imitation.smpl import (
     JOINT_INDEX as J,
 )
@@ -439,23 +438,16 @@ def write_clip(path: str | Path, poses: np.ndarray, trans: np.ndarray) -> Path:
     ``gender`` ``np.array('neutral')``, ``mocap_framerate`` 120.0, ``dmpls`` (T, 8) zeros.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(
-                f,
-                poses=np.asarray(poses, dtype=np.float64),
-                trans=np.asarray(trans, dtype=np.float64),
-                betas=np.zeros(16),
-                gender=np.array("neutral"),
-                mocap_framerate=np.array(SYNTH_FPS),
-                dmpls=np.zeros((len(poses), 8)),
-            )
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        np.savez(
+            f,
+            poses=np.asarray(poses, dtype=np.float64),
+            trans=np.asarray(trans, dtype=np.float64),
+            betas=np.zeros(16),
+            gender=np.array("neutral"),
+            mocap_framerate=np.array(SYNTH_FPS),
+            dmpls=np.zeros((len(poses), 8)),
+        )
     return path
 
 

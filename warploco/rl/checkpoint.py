@@ -21,13 +21,13 @@ A checkpoint is the dict ``OnPolicyRunner.save`` writes (``actor_state_dict``,
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 
 from warploco import robot as robot_mod
+from warploco.atomic import atomic_path
 from warploco.config import from_dict, to_dict
 from warploco.kernels import observations as k_obs
 from warploco.rl.config import RunnerCfg, to_rsl_rl
@@ -99,25 +99,20 @@ class Checkpoint:
 def atomic_torch_save(obj, path: Path) -> Path:
     """``torch.save`` to a temp file in the same folder, then rename (no half-written checkpoint)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name, suffix=".tmp")
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         torch.save(obj, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return path
 
 
 def strip_env_state(src: str | os.PathLike, dst: str | os.PathLike) -> Path:
-    """Copy a checkpoint without the env part of its training state (~1.4 kB per env): a smaller file
-    that still resumes training (networks, optimizer, RNG, counters), with every env starting afresh."""
+    """Copy a checkpoint without the env part of its training state (~1.4 kB per env, every rank's in
+    a distributed run): a smaller file that still resumes training (networks, optimizer, RNG,
+    counters) on any number of ranks, with every env starting afresh."""
     data = torch.load(Path(src), map_location="cpu", weights_only=False)
     state = data.get("infos", {}).get("warploco", {}).get("state")
     if state is not None:
         state["env"] = None
+        state.pop("rank_states", None)  # the other ranks' env states (a distributed run's)
     return atomic_torch_save(data, Path(dst))
 
 
@@ -187,7 +182,9 @@ def make_actor(runner_cfg: RunnerCfg, *, device: str = "cpu"):
     from rsl_rl.models import MLPModel
 
     a = to_rsl_rl(runner_cfg)
-    actor_cfg = {k: v for k, v in a["actor"].items() if k != "class_name"}
+    actor_cfg = dict(a["actor"])
+    if actor_cfg.pop("class_name") != "MLPModel":
+        raise ValueError("make_actor: only rsl-rl's MLPModel actor is supported")
     return MLPModel(_dummy_obs(device), a["obs_groups"], "actor", robot_mod.NUM_JOINTS, **actor_cfg).to(device)
 
 

@@ -35,7 +35,6 @@ import csv
 import dataclasses
 import logging
 import math
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -147,14 +146,13 @@ def format_table(table: list[dict]) -> str:
 
 def write_table_csv(table: list[dict], path: Path) -> Path:
     """The table as CSV (atomic)."""
+    from warploco.atomic import atomic_path
+
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", newline="") as f:
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=["scenario", *METRICS, "steps"])
         w.writeheader()
         w.writerows(table)
-    os.replace(tmp, path)
     return path
 
 
@@ -221,7 +219,7 @@ def evaluate(
     """
     from tensordict import TensorDict
 
-    from warploco.envs.h1_goal import H1GoalEnv, _standing_ee_heading
+    from warploco.envs.h1_goal import H1GoalEnv, _standing_ee_heading, wp
     from warploco.imitation.motion_lib import MotionLibrary
     from warploco.rl.checkpoint import build_actor, load_checkpoint
 
@@ -247,9 +245,9 @@ def evaluate(
     pick = torch.as_tensor(targets.reshape(-1, 6)[target_idx], device=env.torch_device)
     rest_t = torch.as_tensor(rest, device=env.torch_device)
     sched_t = torch.as_tensor(sched, device=env.torch_device)
-    command = wp_view(env.command)
-    contact, ee_vel = wp_view(env.foot_contact), wp_view(env.ee_vel_w)
-    prior, action = wp_view(env.prior_phi), wp_view(env.action)
+    command = wp.to_torch(env.command)
+    contact, ee_vel = wp.to_torch(env.foot_contact), wp.to_torch(env.ee_vel_w)
+    prior, action = wp.to_torch(env.prior_phi), wp.to_torch(env.action)
     keys = ("vel_error", "yaw_error", "hand_error", "foot_slip", "action_rate", "prior", "fell")
     buf = {k: torch.zeros((horizon, num_envs), device=env.torch_device) for k in keys}
     rec = {k: [] for k in ("qpos", "qvel", "command", "action", "done")}
@@ -301,13 +299,6 @@ def evaluate(
             fps=1.0 / dt,
         )
     return result
-
-
-def wp_view(a):
-    """Zero-copy torch view of a Warp array."""
-    import warp as wp
-
-    return wp.to_torch(a)
 
 
 def result_dict(r: EvalResult) -> dict:

@@ -19,7 +19,6 @@ those of the quadrupeds that 1e-5 was tuned for).
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass, field
 
 from warploco.config import EnvCfg, RewardCfg, RewardKind, RewardTermCfg
@@ -138,8 +137,3 @@ def get_preset(name: str) -> TrainCfg:
     return TrainCfg(
         preset=name, env=env, runner=runner, num_envs=8192, max_env_steps=200_000_000, needs_motion_lib=True
     )
-
-
-def copy_cfg(cfg: TrainCfg) -> TrainCfg:
-    """A deep copy (presets are plain dataclasses; callers may mutate what they get)."""
-    return copy.deepcopy(cfg)

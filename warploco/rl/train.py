@@ -28,7 +28,6 @@ import dataclasses
 import json
 import logging
 import math
-import os
 import re
 import time
 from dataclasses import dataclass
@@ -37,6 +36,7 @@ from pathlib import Path
 import torch
 from rsl_rl.runners import OnPolicyRunner
 
+from warploco.atomic import atomic_path, write_text_atomic
 from warploco.config import to_dict
 from warploco.envs.h1_goal import H1GoalEnv
 from warploco.envs.rsl_rl import RslRlVecEnv
@@ -166,7 +166,7 @@ class WarplocoRunner(OnPolicyRunner):
         self._len.masked_fill_(done, 0.0)
         env = self.env.env
         self._err_sum += env.errors_t.mean(dim=0)
-        self._falls += (env.terminated_t & done).sum()
+        self._falls += env.terminated_t.sum()  # a terminated env is always done (reset in the step)
         self._steps_in_it += 1
 
     def _log(self, **kw) -> None:
@@ -274,11 +274,10 @@ class WarplocoRunner(OnPolicyRunner):
         if state.get("env") is not None:
             self.env.env.load_state_dict(state["env"])
             self.env._steps = int(state["vec_env_steps"])
-        else:  # a checkpoint made portable by checkpoint.strip_env_state: the envs start afresh
-            log.warning("checkpoint holds no env state: every env starts a new episode (not an exact resume)")
-        if state.get("env") is not None:
             self._ret.copy_(state["episode_return"])
             self._len.copy_(state["episode_length"])
+        else:  # a checkpoint made portable by checkpoint.strip_env_state: the envs start afresh
+            log.warning("checkpoint holds no env state: every env starts a new episode (not an exact resume)")
         self.logger.rewbuffer.extend(state["rewbuffer"])
         self.logger.lenbuffer.extend(state["lenbuffer"])
 
@@ -372,6 +371,10 @@ def train(
         raise FileExistsError(f"{run_dir} already holds a run; use --resume to continue it or another --out")
     lib = MotionLibrary.load(motions) if motions is not None else None
     if lib is not None and cfg.env.prior.reference != "library":
+        log.info(
+            "--motions given: the motion prior reads the library (prior.reference 'library', not %r)",
+            cfg.env.prior.reference,
+        )
         cfg.env.prior.reference = "library"
     cfg.env.seed = seed
     torch.manual_seed(seed + rank)
@@ -397,7 +400,7 @@ def train(
         info = {"motions": str(motions) if motions else None, "init": str(init) if init else None}
         info.update(world_size=world, num_envs_per_rank=n_local)
         if main:
-            _write_json(run_dir / "config.json", {"train": _cfg_dict(cfg), "seed": seed, "device": device, **info})
+            _write_json(run_dir / "config.json", {"train": to_dict(cfg), "seed": seed, "device": device, **info})
         if init is not None:
             from warploco.rl.init import apply_pretrained_actor
 
@@ -457,27 +460,13 @@ def _truncate_csv(path: Path | None, updates: int) -> None:
     """Drop CSV rows past the checkpoint (a job that died after its last checkpoint)."""
     if path is None or not path.exists():
         return
-    rows = list(csv.DictReader(open(path)))
-    keep = [r for r in rows if int(r["iteration"]) <= updates]
-    tmp = path.with_suffix(".csv.tmp")
-    with open(tmp, "w", newline="") as f:
+    with open(path, newline="") as f:
+        keep = [r for r in csv.DictReader(f) if int(r["iteration"]) <= updates]
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=CSV_COLUMNS)
         w.writeheader()
         w.writerows(keep)
-    os.replace(tmp, path)
-
-
-def _cfg_dict(cfg: TrainCfg) -> dict:
-    return {
-        "preset": cfg.preset,
-        "env": to_dict(cfg.env),
-        "runner": to_dict(cfg.runner),
-        **{k: getattr(cfg, k) for k in ("num_envs", "max_env_steps", "needs_motion_lib", "log_interval", "init_std")},
-        "critic_warmup_iterations": cfg.critic_warmup_iterations,
-    }
 
 
 def _write_json(path: Path, data: dict) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, default=str))
-    os.replace(tmp, path)
+    write_text_atomic(path, json.dumps(data, indent=2, default=str) + "\n")
