@@ -123,6 +123,7 @@ def main() -> None:
     p.add_argument("--quick", action="store_true", help="small sizes (CPU smoke run)")
     args = p.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    from warploco.atomic import write_text_atomic
     from warploco.config import EnvCfg
     from warploco.imitation import closed_loop, dagger, default_set
     from warploco.imitation import pretrain as P
@@ -145,6 +146,8 @@ def main() -> None:
             log.error("%s failed: %s", key, exc)
             res[key] = {"error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc()}
         log.info("%s done in %.1f s", key, time.perf_counter() - t0)
+        # after every section, so a job stopped at its time limit keeps what it measured
+        write_text_atomic(out / "gpu_pretrain.json", json.dumps(res, indent=2, default=_default) + "\n")
 
     motions = args.motions or default_set.build_default_library(out / "lib.npz", device=device)
     lib = P.load_library(motions)
@@ -175,7 +178,6 @@ def main() -> None:
         }
 
     section("pretrain", run_pretrain)
-    (out / "gpu_pretrain.json").write_text(json.dumps(res, indent=2, default=_default) + "\n")
 
     print(f"\n== gpu_pretrain on {name} ({device}) ==")
     fkg = res.get("fk_graph", {})
