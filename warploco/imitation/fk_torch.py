@@ -260,8 +260,12 @@ def _release(ws: _Workspace) -> None:
 
 
 def _stream(fk: TorchFk):
+    """Warp work goes to torch's current stream. ``sync_enter=False``: the default would make that
+    stream wait on Warp's own stream, a dependency on uncaptured work that invalidates a
+    ``torch.cuda.graph`` capture (CUDA error 905); everything this bridge launches, the workspace's
+    allocation and zeroing included, is issued on torch's stream, so no cross-stream wait is needed."""
     if fk.model.device.is_cuda:
-        return wp.ScopedStream(wp.stream_from_torch(fk.torch_device))
+        return wp.ScopedStream(wp.stream_from_torch(fk.torch_device), sync_enter=False)
     return wp.ScopedDevice(fk.model.device)
 
 
@@ -273,7 +277,8 @@ class _FkFunction(torch.autograd.Function):
         dtype = root_pos.dtype
         v3, qt, sc = _TYPES[dtype]
         need_grad = any(ctx.needs_input_grad[1:])
-        ws = fk._acquire(root_pos.shape[0], dtype)
+        with _stream(fk):  # a new workspace is allocated and zeroed on torch's stream
+            ws = fk._acquire(root_pos.shape[0], dtype)
         inputs = [t.detach().contiguous() for t in (root_pos, root_quat, joint_q)]
         grads = (ws.grad_root_pos, ws.grad_root_quat, ws.grad_joint_q)
         arrs = [
