@@ -43,7 +43,7 @@ def test_gradcheck_float64(fk, rng, random_qpos):
 
 
 def test_float32_gradients_match_float64(fk, rng, random_qpos):
-    """The production float32 kernel's adjoint agrees with the gradchecked float64 twin, and repeated
+    """The production float32 kernel's adjoint agrees with the gradchecked float64 overload, and repeated
     backward passes do not accumulate stale gradients (the tape and buffers are zeroed)."""
     qpos = random_qpos(rng, 8)
     w = torch.as_tensor(rng.normal(size=(8, 4, 3)))

@@ -7,9 +7,9 @@ gradient to ``tape.backward``, clones the input gradients Warp accumulated, and 
 
 * float32 tensors run :func:`warploco.kernels.fk.forward_kinematics` itself (the production path,
   the same kernel the retargeter and the motion library use).
-* float64 tensors run a float64 twin of that kernel (:func:`_fk64`, same loop, same MuJoCo
-  conventions) so that ``torch.autograd.gradcheck`` can check the adjoint at double precision; the
-  tests also check that both paths give the same values and gradients.
+* float64 tensors run the same kernel's float64 overload on float64 copies of the tables
+  (:func:`warploco.kernels.fk.fk_model_float64`) so that ``torch.autograd.gradcheck`` can check the
+  adjoint at double precision; the tests also check that both give the same values and gradients.
 
 Output buffers (and the gradient buffers of the inputs) are allocated once per batch size and dtype
 and reused, so on CUDA the forward + backward can be captured in a ``torch.cuda.graph`` (launches go
@@ -22,7 +22,6 @@ from __future__ import annotations
 import weakref
 from dataclasses import dataclass
 
-import numpy as np
 import torch
 
 from warploco.kernels import fk as k_fk
@@ -34,109 +33,6 @@ wp = init_warp()
 def torch_device(device: str) -> torch.device:
     """The torch device of a Warp device string (``cpu``, ``cuda:N``)."""
     return torch.device(device if str(device).startswith("cuda") else "cpu")
-
-
-# --------------------------------------------------------------------------------------------
-# float64 twin of kernels/fk.py:_fk (quaternions (w, x, y, z), MuJoCo conventions)
-
-
-@wp.func
-def _qmul64(a: wp.quatd, b: wp.quatd) -> wp.quatd:
-    return wp.quatd(
-        a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
-        a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
-        a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
-        a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0],
-    )
-
-
-@wp.func
-def _qnorm64(q: wp.quatd) -> wp.quatd:
-    n = wp.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    if n < wp.float64(1.0e-12):
-        return wp.quatd(wp.float64(1.0), wp.float64(0.0), wp.float64(0.0), wp.float64(0.0))
-    return wp.quatd(q[0] / n, q[1] / n, q[2] / n, q[3] / n)
-
-
-@wp.func
-def _rot64(q: wp.quatd, v: wp.vec3d) -> wp.vec3d:
-    u = wp.vec3d(q[1], q[2], q[3])
-    t = wp.float64(2.0) * wp.cross(u, v)
-    return v + q[0] * t + wp.cross(u, t)
-
-
-@wp.kernel
-def _fk64(
-    # Model:
-    body_parent: wp.array[int],
-    body_pos: wp.array[wp.vec3d],
-    body_quat: wp.array[wp.quatd],
-    body_jnt: wp.array[int],
-    jnt_axis: wp.array[wp.vec3d],
-    jnt_anchor: wp.array[wp.vec3d],
-    jnt_ref: wp.array[wp.float64],
-    point_body: wp.array[int],
-    point_pos: wp.array[wp.vec3d],
-    # Data in:
-    root_pos_in: wp.array[wp.vec3d],
-    root_quat_in: wp.array[wp.quatd],
-    joint_q_in: wp.array2d[wp.float64],
-    # Data out:
-    xpos_out: wp.array2d[wp.vec3d],
-    xquat_out: wp.array2d[wp.quatd],
-    point_out: wp.array2d[wp.vec3d],
-):
-    worldid = wp.tid()
-    for b in range(body_parent.shape[0]):
-        parent = body_parent[b]
-        pos = root_pos_in[worldid]
-        quat = _qnorm64(root_quat_in[worldid])
-        if parent >= 0:
-            ppos = xpos_out[worldid, parent]
-            pquat = xquat_out[worldid, parent]
-            pos = ppos + _rot64(pquat, body_pos[b])
-            quat = _qmul64(pquat, body_quat[b])
-        j = body_jnt[b]
-        if j >= 0:
-            anchor = pos + _rot64(quat, jnt_anchor[b])
-            half = wp.float64(0.5) * (joint_q_in[worldid, j] - jnt_ref[b])
-            s = wp.sin(half)
-            ax = jnt_axis[b]
-            quat = _qmul64(quat, wp.quatd(wp.cos(half), s * ax[0], s * ax[1], s * ax[2]))
-            pos = anchor - _rot64(quat, jnt_anchor[b])
-        xpos_out[worldid, b] = pos
-        xquat_out[worldid, b] = quat
-    for k in range(point_body.shape[0]):
-        b = point_body[k]
-        point_out[worldid, k] = xpos_out[worldid, b] + _rot64(xquat_out[worldid, b], point_pos[k])
-
-
-@dataclass(frozen=True, eq=False)
-class _Tables64:
-    """float64 copies of an :class:`~warploco.kernels.fk.FkModel`'s tables (same order as ``_fk64``)."""
-
-    arrays: tuple
-
-
-def _tables64(model: k_fk.FkModel) -> _Tables64:
-    dev = model.device
-
-    def f64(a, dtype):
-        return wp.array(np.asarray(a.numpy(), np.float64), dtype=dtype, device=dev)
-
-    return _Tables64(
-        (
-            model.body_parent,
-            f64(model.body_pos, wp.vec3d),
-            f64(model.body_quat, wp.quatd),
-            model.body_jnt,
-            f64(model.jnt_axis, wp.vec3d),
-            f64(model.jnt_anchor, wp.vec3d),
-            f64(model.jnt_ref, wp.float64),
-            model.point_body,
-            f64(model.point_pos, wp.vec3d),
-        )
-    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -175,7 +71,7 @@ class TorchFk:
         self.model = model if model is not None else k_fk.fk_model(device=device)
         dev = self.model.device
         self.torch_device = torch.device("cuda", dev.ordinal) if dev.is_cuda else torch.device("cpu")
-        self._tables64: _Tables64 | None = None
+        self._model64: k_fk.FkModel | None = None
         self._pool: dict[tuple[int, torch.dtype], list[_Workspace]] = {}
 
     @property
@@ -240,19 +136,12 @@ class TorchFk:
 
     def _launch(self, rp: wp.array, rq: wp.array, jq: wp.array, ws: _Workspace, dtype: torch.dtype) -> None:
         m = self.model
-        if dtype == torch.float32:
-            data = k_fk.FkData(root_pos=rp, root_quat=rq, joint_q=jq, xpos=ws.xpos, xquat=ws.xquat, points=ws.points)
-            k_fk.forward_kinematics(m, rp, rq, jq, data)
-            return
-        if self._tables64 is None:
-            self._tables64 = _tables64(m)
-        wp.launch(
-            _fk64,
-            dim=rp.shape[0],
-            inputs=[*self._tables64.arrays, rp, rq, jq],
-            outputs=[ws.xpos, ws.xquat, ws.points],
-            device=m.device,
-        )
+        if dtype == torch.float64:
+            if self._model64 is None:
+                self._model64 = k_fk.fk_model_float64(m)
+            m = self._model64
+        data = k_fk.FkData(root_pos=rp, root_quat=rq, joint_q=jq, xpos=ws.xpos, xquat=ws.xquat, points=ws.points)
+        k_fk.forward_kinematics(m, rp, rq, jq, data)
 
 
 def _release(ws: _Workspace) -> None:

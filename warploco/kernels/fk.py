@@ -22,7 +22,8 @@ point-target inverse kinematics on the same tables (the retargeter's solver) is 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 import warp as wp
@@ -270,6 +271,24 @@ def _unit(q) -> tuple[float, float, float, float]:
     return tuple(q / np.linalg.norm(q))
 
 
+def fk_model_float64(model: FkModel) -> FkModel:
+    """The same tables in float64 (vec3d / quatd / float64), for the float64 overload of the FK kernel
+    (:func:`forward_kinematics` with float64 inputs and outputs: double-precision gradient checks)."""
+
+    def f64(a: wp.array, dtype) -> wp.array:
+        return wp.array(np.asarray(a.numpy(), np.float64), dtype=dtype, device=model.device)
+
+    return replace(
+        model,
+        body_pos=f64(model.body_pos, wp.vec3d),
+        body_quat=f64(model.body_quat, wp.quatd),
+        jnt_axis=f64(model.jnt_axis, wp.vec3d),
+        jnt_anchor=f64(model.jnt_anchor, wp.vec3d),
+        jnt_ref=f64(model.jnt_ref, wp.float64),
+        point_pos=f64(model.point_pos, wp.vec3d),
+    )
+
+
 def fk_data(model: FkModel, nworld: int, *, requires_grad: bool = False) -> FkData:
     """Zeroed FK buffers for ``nworld`` worlds (root quaternions set to identity)."""
     dev = model.device
@@ -313,24 +332,24 @@ def _split_qpos(
 
 @wp.kernel
 def _fk(
-    # Model:
+    # Model (generic over the scalar type: the float32 and float64 overloads are below):
     body_parent: wp.array[int],
-    body_pos: wp.array[wp.vec3],
-    body_quat: wp.array[wp.quat],
+    body_pos: wp.array(dtype=Any),
+    body_quat: wp.array(dtype=Any),
     body_jnt: wp.array[int],
-    jnt_axis: wp.array[wp.vec3],
-    jnt_anchor: wp.array[wp.vec3],
-    jnt_ref: wp.array[float],
+    jnt_axis: wp.array(dtype=Any),
+    jnt_anchor: wp.array(dtype=Any),
+    jnt_ref: wp.array(dtype=Any),
     point_body: wp.array[int],
-    point_pos: wp.array[wp.vec3],
+    point_pos: wp.array(dtype=Any),
     # Data in:
-    root_pos_in: wp.array[wp.vec3],
-    root_quat_in: wp.array[wp.quat],
-    joint_q_in: wp.array2d[float],
+    root_pos_in: wp.array(dtype=Any),
+    root_quat_in: wp.array(dtype=Any),
+    joint_q_in: wp.array2d(dtype=Any),
     # Data out:
-    xpos_out: wp.array2d[wp.vec3],
-    xquat_out: wp.array2d[wp.quat],
-    point_out: wp.array2d[wp.vec3],
+    xpos_out: wp.array2d(dtype=Any),
+    xquat_out: wp.array2d(dtype=Any),
+    point_out: wp.array2d(dtype=Any),
 ):
     worldid = wp.tid()
     for b in range(body_parent.shape[0]):
@@ -345,16 +364,29 @@ def _fk(
         j = body_jnt[b]
         if j >= 0:
             anchor = pos + rotate(quat, jnt_anchor[b])
-            half = 0.5 * (joint_q_in[worldid, j] - jnt_ref[b])
+            half = type(jnt_ref[b])(0.5) * (joint_q_in[worldid, j] - jnt_ref[b])
             s = wp.sin(half)
             ax = jnt_axis[b]
-            quat = quat_mul(quat, wp.quat(wp.cos(half), s * ax[0], s * ax[1], s * ax[2]))
+            quat = quat_mul(quat, type(quat)(wp.cos(half), s * ax[0], s * ax[1], s * ax[2]))
             pos = anchor - rotate(quat, jnt_anchor[b])
         xpos_out[worldid, b] = pos
         xquat_out[worldid, b] = quat
     for k in range(point_body.shape[0]):
         b = point_body[k]
         point_out[worldid, k] = xpos_out[worldid, b] + rotate(xquat_out[worldid, b], point_pos[k])
+
+
+def _fk_types(vec: type, quat: type, scalar: type) -> dict:
+    a, a2 = wp.array, wp.array2d
+    tables = {"body_pos": a(dtype=vec), "body_quat": a(dtype=quat), "jnt_axis": a(dtype=vec),
+              "jnt_anchor": a(dtype=vec), "jnt_ref": a(dtype=scalar), "point_pos": a(dtype=vec)}  # fmt: skip
+    data = {"root_pos_in": a(dtype=vec), "root_quat_in": a(dtype=quat), "joint_q_in": a2(dtype=scalar),
+            "xpos_out": a2(dtype=vec), "xquat_out": a2(dtype=quat), "point_out": a2(dtype=vec)}  # fmt: skip
+    return tables | data
+
+
+wp.overload(_fk, _fk_types(wp.vec3, wp.quat, wp.float32))  # production path
+wp.overload(_fk, _fk_types(wp.vec3d, wp.quatd, wp.float64))  # float64 tables (fk_model_float64): gradcheck
 
 
 # --------------------------------------------------------------------------------------------

@@ -10,13 +10,18 @@ x axis projected onto the ground plane).
 
 from __future__ import annotations
 
+from typing import Any
+
 import warp as wp
+
+# quat_mul, quat_normalize and rotate are generic over the scalar type (wp.quat / wp.vec3 and
+# wp.quatd / wp.vec3d): the float64 instance serves the FK kernel's float64 overload (gradcheck).
 
 
 @wp.func
-def quat_mul(a: wp.quat, b: wp.quat) -> wp.quat:
+def quat_mul(a: Any, b: Any):
     """Hamilton product a * b of (w, x, y, z) quaternions."""
-    return wp.quat(
+    return type(a)(
         a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
         a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
         a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
@@ -31,19 +36,20 @@ def quat_conj(q: wp.quat) -> wp.quat:
 
 
 @wp.func
-def quat_normalize(q: wp.quat) -> wp.quat:
+def quat_normalize(q: Any):
     """Unit quaternion in the direction of ``q`` (identity if ``q`` is zero)."""
     n = wp.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    if n < 1.0e-12:
-        return wp.quat(1.0, 0.0, 0.0, 0.0)
-    return wp.quat(q[0] / n, q[1] / n, q[2] / n, q[3] / n)
+    zero = type(n)(0.0)
+    if n < type(n)(1.0e-12):
+        return type(q)(type(n)(1.0), zero, zero, zero)
+    return type(q)(q[0] / n, q[1] / n, q[2] / n, q[3] / n)
 
 
 @wp.func
-def rotate(q: wp.quat, v: wp.vec3) -> wp.vec3:
+def rotate(q: Any, v: Any):
     """Rotate ``v`` by unit quaternion ``q`` (body to world for a body orientation)."""
-    u = wp.vec3(q[1], q[2], q[3])
-    t = 2.0 * wp.cross(u, v)
+    u = type(v)(q[1], q[2], q[3])
+    t = type(q[0])(2.0) * wp.cross(u, v)
     return v + q[0] * t + wp.cross(u, t)
 
 
