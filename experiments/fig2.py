@@ -49,6 +49,8 @@ from pathlib import Path
 
 from plot_fig2 import read_csv, stops_rising, window_rate, write_csv  # experiments/ is this script's folder
 
+from warploco.atomic import write_text_atomic
+
 log = logging.getLogger("fig2")
 
 
@@ -94,10 +96,7 @@ def checkpoints(run: Path) -> dict[int, Path]:
 
 
 def write_json(path: Path, data: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, default=str) + "\n")
-    os.replace(tmp, path)
+    write_text_atomic(path, json.dumps(data, indent=2, default=str) + "\n")
 
 
 # ------------------------------------------------------------------------------------------------

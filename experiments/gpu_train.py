@@ -71,8 +71,12 @@ def main() -> None:
         summary["motions"] = str(a.motions)
     resume = any(a.run.glob("model_*.pt"))
     if not resume and a.resume_from is not None:
+        carried = ck.load_checkpoint(a.resume_from, device="cpu")
+        if not carried.state:
+            raise ValueError(f"--resume-from {a.resume_from}: the checkpoint holds no training state to resume")
         a.run.mkdir(parents=True, exist_ok=True)
-        shutil.copy(a.resume_from, a.run / a.resume_from.name)
+        # named model_<updates>.pt, the name train.latest_checkpoint resumes from
+        shutil.copy(a.resume_from, a.run / f"model_{int(carried.state['updates'])}.pt")
         cfg_json = a.resume_from.with_name("config.json")
         if cfg_json.exists():
             shutil.copy(cfg_json, a.run / "config.json")

@@ -35,17 +35,19 @@ import csv
 import json
 import logging
 import math
-import os
 from pathlib import Path
 
 import numpy as np
+
+from warploco.atomic import atomic_path
+from warploco.rl.evaluate import WALKS_ON_COMMAND
 
 log = logging.getLogger("plot_fig2")
 
 THRESHOLDS = ("a_episode_length", "b_vel_error", "c_walks_on_command")
 """The three steps-to-threshold measures (see the module docstring)."""
-EPISODE_FRACTION = 0.9
-VEL_ERROR = 0.25
+EPISODE_FRACTION = WALKS_ON_COMMAND["episode_fraction"]
+VEL_ERROR = WALKS_ON_COMMAND["vel_error"]
 EVAL_METRICS = ("vel_error", "yaw_error", "hand_error", "fall_rate", "episode_length_s", "foot_slip", "action_rate")
 SUMMARY_FIELDS = (
     ["arm", "runs", "seeds", "budget_env_steps", "min_env_steps_done"]
@@ -297,7 +299,9 @@ def plot(arms: dict[str, list[dict]], max_len: float, path: Path, title: str) ->
             x, m, ci = arm_curve(runs, key)
             ax.plot(x / 1e6, m, color=color, label=f"{arm} (n={len(runs)})")
             ax.fill_between(x / 1e6, m - np.nan_to_num(ci), m + np.nan_to_num(ci), color=color, alpha=0.25, lw=0)
-    axes[1].axhline(EPISODE_FRACTION * max_len, color="k", ls="--", lw=0.8, label="90 % of max length")
+    axes[1].axhline(
+        EPISODE_FRACTION * max_len, color="k", ls="--", lw=0.8, label=f"{100 * EPISODE_FRACTION:.0f} % of max length"
+    )
     for ax, lab in zip(axes, ("mean return", "mean episode length [policy steps]"), strict=True):
         ax.set_xlabel("env steps [M]")
         ax.set_ylabel(lab)
@@ -305,21 +309,17 @@ def plot(arms: dict[str, list[dict]], max_len: float, path: Path, title: str) ->
     axes[1].legend(fontsize=8)
     fig.suptitle(title + "  (mean ± 95 % t-interval over seeds)")
     fig.tight_layout()
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=120)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=120)
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 def write_csv(path: Path, rows: list[dict], fields: list[str]) -> None:
     """Atomic CSV write (temp file + rename); creates the folder."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", newline="") as f:
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
         w.writeheader()
         w.writerows(rows)
-    os.replace(tmp, path)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -342,9 +342,8 @@ def main(argv: list[str] | None = None) -> None:
     efields = ["arm", "scenario", "runs"] + [f"{m}_{k}" for m in EVAL_METRICS for k in ("mean", "ci95")]
     write_csv(out / "fig2_eval.csv", eval_rows, efields)
     print(f"\n=== Fig. 2 summary ({card}; budget {man['budget']:,} env steps; steps to threshold) ===")
-    print(
-        f"{'arm':<12} {'runs':>4}  {'(a) length >= 90 %':<28} {'(b) vel err < 0.25':<28} {'(c) walks on command':<28}"
-    )
+    heads = [f"(a) length >= {100 * EPISODE_FRACTION:.0f} %", f"(b) vel err < {VEL_ERROR:g}", "(c) walks on command"]
+    print(f"{'arm':<12} {'runs':>4}  " + " ".join(f"{h:<28}" for h in heads))
     for r in rows:
         cells = [str(r.get(f"{t}_text", "")) for t in THRESHOLDS]
         print(f"{r['arm']:<12} {r['runs']:>4}  " + " ".join(f"{c:<28}" for c in cells))

@@ -19,13 +19,15 @@ from pathlib import Path
 
 import numpy as np
 
+from warploco.rl.evaluate import WALKS_ON_COMMAND
+
 CURVES = (
     ("mean_return", "mean return", None),
     ("mean_episode_length", "mean episode length [steps]", None),
-    ("lin_vel_error", "velocity error [m/s]", 0.25),
-    ("yaw_rate_error", "yaw-rate error [rad/s]", 0.3),
+    ("lin_vel_error", "velocity error [m/s]", WALKS_ON_COMMAND["vel_error"]),
+    ("yaw_rate_error", "yaw-rate error [rad/s]", WALKS_ON_COMMAND["yaw_error"]),
     ("hand_pos_error", "hand error [m]", None),
-    ("fall_rate", "fall rate", 0.05),
+    ("fall_rate", "fall rate", WALKS_ON_COMMAND["fall_rate"]),
 )
 
 
@@ -54,11 +56,12 @@ def crossings(run: dict[str, np.ndarray], max_len: float, window: int = 20) -> d
     rolling mean of the curve (None: it does not hold at the end of the run)."""
     keys = ("lin_vel_error", "yaw_rate_error", "fall_rate", "mean_episode_length")
     m = {k: rolling_mean(run[k], window) for k in keys}
+    g = WALKS_ON_COMMAND
     conds = {
-        "vel < 0.25": m["lin_vel_error"] < 0.25,
-        "yaw < 0.3": m["yaw_rate_error"] < 0.3,
-        "falls < 5%": m["fall_rate"] < 0.05,
-        "length >= 90%": m["mean_episode_length"] >= 0.9 * max_len,
+        f"vel < {g['vel_error']:g}": m["lin_vel_error"] < g["vel_error"],
+        f"yaw < {g['yaw_error']:g}": m["yaw_rate_error"] < g["yaw_error"],
+        f"falls < {g['fall_rate']:.0%}": m["fall_rate"] < g["fall_rate"],
+        f"length >= {g['episode_fraction']:.0%}": m["mean_episode_length"] >= g["episode_fraction"] * max_len,
     }
     conds["all"] = np.logical_and.reduce(list(conds.values()))
     out = {}

@@ -13,7 +13,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from warploco.robot import H1, RobotDescription, SpecOptions, build_spec, write_text_atomic
+from warploco.atomic import write_text_atomic
+from warploco.robot import H1, RobotDescription, SpecOptions, build_spec
 
 ASSET_DIR = Path(__file__).resolve().parents[1] / "assets" / "h1_usd"
 """The repository's asset folder."""

@@ -51,10 +51,11 @@ def pretrain(
     """
     import time
 
+    from warploco.atomic import write_text_atomic
+    from warploco.config import to_dict
     from warploco.imitation import closed_loop
     from warploco.imitation import dagger as _dagger
     from warploco.imitation import pretrain as _pre
-    from warploco.robot import write_text_atomic
     from warploco.warp_setup import resolve_device
 
     out = Path(out)
@@ -84,8 +85,8 @@ def pretrain(
     meta = {
         "motions": str(motions),
         "device": device,
-        "pretrain_cfg": _asdict(cfg),
-        "dagger_cfg": _asdict(dcfg),
+        "pretrain_cfg": to_dict(cfg),
+        "dagger_cfg": to_dict(dcfg),
         "train_clips": res.train_clips,
         "heldout_clips": res.heldout_clips,
         "num_reference_pairs": res.num_reference_pairs,
@@ -116,12 +117,6 @@ def pretrain(
     rep = out.with_suffix(".report.json")
     write_text_atomic(rep, json.dumps(report, indent=2, default=_json_default) + "\n")
     log.info("wrote %s and %s", out, rep)
-
-
-def _asdict(cfg) -> dict:
-    import dataclasses
-
-    return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(cfg).items()}
 
 
 def _json_default(x):

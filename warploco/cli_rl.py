@@ -134,7 +134,12 @@ def eval(  # noqa: A001 (the subcommand's name)
         record_envs=record_envs,
     )
     print(_eval.format_table(r.table))
-    print(f"walks on command (vel < 0.25 m/s, yaw < 0.3 rad/s, falls < 5 %, length >= 90 %): {r.walks_on_command}")
+    g = _eval.WALKS_ON_COMMAND
+    gate = (
+        f"vel < {g['vel_error']:g} m/s, yaw < {g['yaw_error']:g} rad/s, "
+        f"falls < {100 * g['fall_rate']:.0f} %, length >= {100 * g['episode_fraction']:.0f} %"
+    )
+    print(f"walks on command ({gate}): {r.walks_on_command}")
     summary = out.with_suffix(".json")
     write_text_atomic(summary, json.dumps({**_eval.result_dict(r), "checkpoint": str(checkpoint)}, indent=2) + "\n")
     log.info("wrote %s and %s%s", out, summary, f" and {r.rollout_path}" if r.rollout_path else "")

@@ -16,6 +16,32 @@ import typing
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
+EQ4_TERMS: tuple[str, ...] = (
+    "lin_vel",
+    "yaw_rate",
+    "hand_pos",
+    "action",
+    "action_rate",
+    "prior",
+    "alive",
+    "termination",
+)
+"""Eq. 4 (and its alive/termination options): the first reward columns, written by
+``kernels.rewards.compute_rewards``."""
+SHAPING_TERMS: tuple[str, ...] = (
+    "upright",
+    "base_height",
+    "lin_vel_z",
+    "ang_vel_xy",
+    "feet_air_time",
+    "foot_slip",
+    "joint_limits",
+    "torque",
+    "joint_deviation",
+)
+"""Shaping options: the columns after ``EQ4_TERMS``, written by ``kernels.rewards.shaping_terms``."""
+
+
 T = TypeVar("T")
 
 __all__ = [
@@ -164,7 +190,7 @@ class RewardCfg:
     termination: float = 10.0
     """Penalty (subtracted once) when an episode ends by a fall or a non-finite state, not a time-out."""
 
-    # Shaping options (kernels/rewards.py: SHAPING_TERMS); all L2-type penalties except feet_air_time.
+    # Shaping options (SHAPING_TERMS above); all L2-type penalties except feet_air_time.
     # Weight 0 (the default) turns a term off; the ``paper`` preset (warploco/rl/presets.py) sets them.
     upright: RewardTermCfg = field(default_factory=lambda: RewardTermCfg(weight=0.0))
     """Flat orientation: -w |g_xy|^2, g the projected gravity (Isaac Lab flat_orientation_l2)."""
@@ -304,8 +330,7 @@ class EnvCfg:
             )
         if not self.control.action_clip > 0:
             raise ValueError("control.action_clip must be > 0")
-        shaping = ("upright", "base_height", "lin_vel_z", "ang_vel_xy", "feet_air_time", "foot_slip")
-        shaping += ("joint_limits", "torque", "joint_deviation")
+        shaping = SHAPING_TERMS
         for name in ("lin_vel", "yaw_rate", "hand_pos", "action", "action_rate", "prior", *shaping):
             t: RewardTermCfg = getattr(self.rewards, name)
             if t.weight < 0:

@@ -59,8 +59,8 @@ class DemoCfg:
 def run(*, device: str | None, out: Path, seed: int = 0, cfg: DemoCfg | None = None) -> dict:
     """Run the demo; returns the summary that is also written to ``out/summary.json``."""
     from warploco import assets
+    from warploco.atomic import write_text_atomic
     from warploco.imitation.default_set import build_default_library
-    from warploco.robot import write_text_atomic
     from warploco.warp_setup import resolve_device
 
     cfg = cfg or DemoCfg()
@@ -160,11 +160,10 @@ def _pretrain(lib_path: Path, out: Path, cfg: DemoCfg, *, device: str, seed: int
     pcfg = _pre.PretrainCfg(epochs=cfg.pretrain_epochs, seed=seed)
     dcfg = _dagger.DaggerCfg(rounds=cfg.dagger_rounds, num_envs=cfg.dagger_envs, epochs=5, horizon_s=1.0, seed=seed)
     res = _dagger.pretrain(lib, pcfg, dcfg, env_cfg=tc.env, policy_cfg=tc.runner.policy, device=device, progress=False)
-    ref = [h for h in res.log.history if h["stage"] == "reference"]  # eq. 1 on the reference pairs
-    hist = ref or res.log.history
+    ref = [h for h in res.log.history if h["stage"] == "reference"]  # eq. 1 on the reference pairs (epoch 0 on)
     _pre.save_actor(out, res.actor, policy_cfg=tc.runner.policy, env_cfg=tc.env, meta={"motions": str(lib_path)})
-    first, last = hist[0]["train"]["total"], hist[-1]["train"]["total"]
-    held = hist[-1].get("heldout", {}).get("total")
+    first, last = ref[0]["train"]["total"], ref[-1]["train"]["total"]
+    held = ref[-1].get("heldout", {}).get("total")
     return {"loss_first": first, "loss_last": last, "loss_heldout_last": held, "path": str(out)}
 
 

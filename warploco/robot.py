@@ -22,8 +22,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from warploco.atomic import write_text_atomic  # noqa: F401 (re-exported: asset writers import it from here)
-
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 

@@ -36,6 +36,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from warploco import rotations as rot
+from warploco.atomic import write_text_atomic
 from warploco.robot import (
     H1,
     Geom,
@@ -45,7 +46,6 @@ from warploco.robot import (
     Vec3,
     _normalized,
     standing_height,
-    write_text_atomic,
 )
 
 if TYPE_CHECKING:

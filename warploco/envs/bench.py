@@ -124,7 +124,7 @@ def run(
     num_envs: list[int], device: str | None, out: Path | None, *, reps: int = 20, blocks: int = 5
 ) -> list[BenchRow]:
     """Benchmark every size, print the table, write JSON to ``out`` (atomically) if given."""
-    from warploco.robot import write_text_atomic
+    from warploco.atomic import write_text_atomic
     from warploco.warp_setup import resolve_device
 
     device = resolve_device(device)

@@ -241,7 +241,7 @@ class H1GoalEnv:
         # by distance from the typical hands: the library's median pair (where a human holds them,
         # and where the motion prior pulls the arms), else the default pose's hands.
         hand = np.asarray(hand)
-        centre = np.median(hand, axis=0) if motion_lib is not None else k_cmd.default_hand_positions()
+        centre = np.median(hand, axis=0) if motion_lib is not None else k_cmd.default_hand_positions(self.mj_model)
         hand = k_cmd.order_by_distance(hand, centre)
         self.hand_targets = wp.array(np.asarray(hand, np.float32), dtype=wp.vec3)
         self._curriculum_step = 0

@@ -42,6 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from warploco.atomic import atomic_path
+from warploco.imitation.motion_lib import heading
 from warploco.robot import JOINT_NAMES, NUM_JOINTS
 
 FORMAT = "warploco-rollout"
@@ -183,8 +184,7 @@ def hand_targets_world(qpos: np.ndarray, command: np.ndarray) -> np.ndarray:
     qpos = np.asarray(qpos, dtype=np.float64)
     command = np.asarray(command, dtype=np.float64)
     q = qpos[..., 3:7] / np.linalg.norm(qpos[..., 3:7], axis=-1, keepdims=True)
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    yaw = np.arctan2(2.0 * (x * y + w * z), 1.0 - 2.0 * (y * y + z * z))
+    yaw = heading(q)
     c, s = np.cos(yaw)[..., None], np.sin(yaw)[..., None]
     rel = command[..., 3:9].reshape(*command.shape[:-1], 2, 3)
     out = np.empty_like(rel)

@@ -37,6 +37,7 @@ import numpy as np
 
 from warploco.atomic import atomic_path
 from warploco.export.rollout import Rollout, RolloutError, load_rollout
+from warploco.imitation.motion_lib import heading
 
 ROOT_PATH = "/World"
 """Default prim of the stage."""
@@ -246,7 +247,7 @@ def _goals(stage, r: Rollout, c: int, path: str, cfg: UsdExportCfg) -> list:
 
     root = r.qpos[:, c, 0:3]
     q = r.qpos[:, c, 3:7] / np.linalg.norm(r.qpos[:, c, 3:7], axis=-1, keepdims=True)
-    yaw = np.arctan2(2.0 * (q[:, 1] * q[:, 2] + q[:, 0] * q[:, 3]), 1.0 - 2.0 * (q[:, 2] ** 2 + q[:, 3] ** 2))
+    yaw = heading(q)
     vx, vy = r.command[:, c, 0], r.command[:, c, 1]
     wx = np.cos(yaw) * vx - np.sin(yaw) * vy
     wy = np.sin(yaw) * vx + np.cos(yaw) * vy

@@ -31,6 +31,7 @@ from tqdm import tqdm
 
 from warploco.atomic import atomic_path
 from warploco.export.rollout import Rollout, load_rollout
+from warploco.imitation.motion_lib import heading  # numpy only: the render child stays warp/torch-free
 
 log = logging.getLogger(__name__)
 
@@ -268,7 +269,7 @@ def _frames(r: Rollout, cfg: VideoCfg, renderer, model):
         for h, rgba in enumerate(((0.1, 0.85, 0.2, 0.9), (0.95, 0.4, 0.1, 0.9))):
             _add_sphere(scn, r.hand_target_w[t, e, h], cfg.target_radius, rgba)
         q = r.qpos[t, e, 3:7] / np.linalg.norm(r.qpos[t, e, 3:7])
-        yaw = np.arctan2(2 * (q[1] * q[2] + q[0] * q[3]), 1 - 2 * (q[2] ** 2 + q[3] ** 2))
+        yaw = heading(q)
         c, s = np.cos(yaw), np.sin(yaw)
         vx, vy = r.command[t, e, 0:2]
         base = np.array([root[0], root[1], 0.03])

@@ -63,7 +63,6 @@ def measure(
     *,
     env_cfg: EnvCfg | None = None,
     device: str = "cpu",
-    rollout: ReferenceRollout | None = None,
 ) -> list[dict]:
     """One row per policy (same start frames for all). ``clips``: clip names to start from."""
     cfg = cfg or ClosedLoopCfg()
@@ -74,7 +73,7 @@ def measure(
     if unknown:
         raise ValueError(f"closed-loop measurement: unknown clips {unknown}")
     idx = [lib.clip_names.index(c) for c in clips]
-    roll = rollout or ReferenceRollout(lib, cfg.num_envs, device, env_cfg=env_cfg, goal_lookahead=cfg.goal_lookahead)
+    roll = ReferenceRollout(lib, cfg.num_envs, device, env_cfg=env_cfg, goal_lookahead=cfg.goal_lookahead)
     dt = env_cfg.policy_dt
     steps = max(1, int(round(cfg.horizon_s / dt)))
     track = max(1, min(steps, int(round(cfg.track_s / dt))))

@@ -57,8 +57,6 @@ class DaggerCfg:
     """Retraining epochs over the aggregated pairs after each round."""
     batch_size: int | None = None
     """Pairs per optimiser step when retraining (None: the reference stage's ``batch_size``)."""
-    action_noise: float = 0.0
-    """Std of Gaussian noise added to the actor's actions while collecting (0: the actor itself)."""
     seed: int = 0
 
 
@@ -222,14 +220,13 @@ class ReferenceRollout:
             )  # fmt: skip
 
     @torch.no_grad()
-    def run(self, policy: Policy, steps: int, *, record: bool = False, noise_std: float = 0.0, seed: int = 0):
+    def run(self, policy: Policy, steps: int, *, record: bool = False):
         """Step every env ``steps`` times from the states set by :meth:`start`; returns a :class:`RolloutResult`."""
         from warploco.warp_setup import init_warp
 
         wp = init_warp()
         env, n = self.env, self.num_envs
         dev = env.torch_device
-        gen = torch.Generator(device=dev).manual_seed(seed)
         alive = torch.ones(n, dtype=torch.bool, device=dev)
         ep = torch.full((n,), steps, dtype=torch.int64, device=dev)
         nan = torch.full((steps, n), float("nan"), device=dev)
@@ -249,8 +246,6 @@ class ReferenceRollout:
                 rec["tilt_err_sq"].append(tilt_angle_sq_torch(root_q, self.root_quat_ref[frame])[valid])
                 rec["clip"].append(self.clip_index[frame][valid])
             action = policy(obs)
-            if noise_std > 0:
-                action = action + noise_std * torch.randn(action.shape, generator=gen, device=dev)
             _, _, terminated, _ = env.step(action.contiguous())
             fell = alive & terminated
             ep = torch.where(fell, torch.full_like(ep, k + 1), ep)
@@ -351,7 +346,7 @@ def pretrain(
         rcfg = dataclasses.replace(cfg, batch_size=dagger.batch_size or cfg.batch_size)
         for r in range(dagger.rounds):
             roll.start(roll.sample_starts(train_clips, rng, min_remaining=steps))
-            res = roll.run(actor_policy(actor), steps, record=True, noise_std=dagger.action_noise, seed=dagger.seed + r)
+            res = roll.run(actor_policy(actor), steps, record=True)
             new = res.samples()
             data = data.cat(new)
             stats = {

@@ -39,6 +39,7 @@ dimensions constant in the demonstrations are not amplified ~100x in RL), then n
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import os
 import time
@@ -51,7 +52,6 @@ from tensordict import TensorDict
 
 from warploco import robot
 from warploco import rotations as rot
-from warploco.atomic import atomic_path
 from warploco.config import EnvCfg, ObservationCfg
 from warploco.imitation.fk_torch import torch_device
 from warploco.imitation.motion_lib import MotionLibrary, heading
@@ -327,9 +327,15 @@ def set_normalizer(actor, obs: torch.Tensor, min_std: float) -> None:
         norm.count.fill_(obs.shape[0])
 
 
+@functools.lru_cache(maxsize=8)
+def _default_joint_pos(device: torch.device) -> torch.Tensor:
+    """``robot.H1.default_joint_pos`` as a float32 tensor on ``device``, built once per device (not per batch)."""
+    return torch.as_tensor(robot.H1.default_joint_pos, dtype=torch.float32, device=device)
+
+
 def imitation_loss(actor, batch: Samples, fk, cfg: PretrainCfg, action_scale: float) -> tuple[torch.Tensor, dict]:
     """Eq. 1 on a batch: ``(total, {"q": ..., "e": ..., "r": ...})``, batch means (total differentiable)."""
-    q_default = torch.as_tensor(robot.H1.default_joint_pos, dtype=torch.float32, device=batch.obs.device)
+    q_default = _default_joint_pos(batch.obs.device)
     q_star = q_default + action_scale * act(actor, batch.obs)
     l_q = (q_star - batch.q_ref).square().sum(dim=1).mean()
     zero = torch.zeros(len(batch), 3, device=q_star.device)
@@ -429,6 +435,7 @@ def save_actor(path: str | os.PathLike, actor, *, policy_cfg: PolicyCfg, env_cfg
     normaliser statistics, the policy config, the observation layout, joint names, action scale and
     default pose, the observation config, and ``meta`` (training config, losses, clips)."""
     from warploco.config import to_dict
+    from warploco.rl.checkpoint import atomic_torch_save
 
     path = Path(path)
     norm = actor.obs_normalizer
@@ -453,9 +460,7 @@ def save_actor(path: str | os.PathLike, actor, *, policy_cfg: PolicyCfg, env_cfg
         "observation_cfg": to_dict(env_cfg.observations),
         "meta": meta,
     }
-    with atomic_path(path) as tmp:
-        torch.save(ckpt, tmp)
-    return path
+    return atomic_torch_save(ckpt, path)
 
 
 def load_actor_checkpoint(path: str | os.PathLike) -> dict:

@@ -58,6 +58,7 @@ import numpy as np
 
 from warploco import robot
 from warploco import rotations as rot
+from warploco.imitation.motion_lib import heading
 from warploco.imitation.smpl import JOINT_INDEX, HumanMotion
 
 STANCE_HEIGHT = 0.03
@@ -295,12 +296,6 @@ def clip_metrics(
         "source_foot_skate": foot_skate(source_feet_pos, fps, stance),
         "penetration": float(max(0.0, -lowest.min())),
     }
-
-
-def heading(quat: np.ndarray) -> np.ndarray:
-    """Yaw [rad] of the forward (+x) axis of orientations (..., 4) (w, x, y, z), z up. Shape (...,)."""
-    fwd = rot.quat_rotate(quat, np.broadcast_to([1.0, 0.0, 0.0], quat.shape[:-1] + (3,)))
-    return np.arctan2(fwd[..., 1], fwd[..., 0])
 
 
 def summarize(clips: Sequence[dict]) -> dict:

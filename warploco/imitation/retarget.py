@@ -153,7 +153,7 @@ class RetargetResult:
         each atomically; returns the report's path. Raises ``ValueError`` if no clip survived."""
         import json
 
-        from warploco.robot import write_text_atomic
+        from warploco.atomic import write_text_atomic
 
         path = Path(path)
         if self.library is None:

@@ -271,17 +271,21 @@ def default_hand_targets(
         out[count] = hands
         count += 1
         if count == num:
-            return order_by_distance(out, default_hand_positions()).astype(np.float32)
+            return order_by_distance(out, default_hand_positions(m)).astype(np.float32)
     raise RuntimeError(f"only {count} of {num} hand targets accepted after {max_draws} draws")
 
 
-def default_hand_positions() -> np.ndarray:
-    """(left, right) hand sites of the default pose, pelvis-relative, heading frame [m]. Shape: (2, 3) float64."""
+def default_hand_positions(m=None) -> np.ndarray:
+    """(left, right) hand sites of the default pose, pelvis-relative, heading frame [m]. Shape: (2, 3) float64.
+
+    Args:
+        m: A compiled H1 ``MjModel`` to use (default: compile one).
+    """
     import mujoco
 
     from warploco import robot
 
-    m = robot.compile_model()
+    m = robot.compile_model() if m is None else m
     d = mujoco.MjData(m)
     d.qpos[:] = robot.standing_qpos()
     mujoco.mj_kinematics(m, d)

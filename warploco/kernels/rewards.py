@@ -39,35 +39,12 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from warploco.config import RewardCfg, RewardKind
+from warploco.config import EQ4_TERMS, SHAPING_TERMS, RewardCfg, RewardKind
 from warploco.kernels._validate import check_array as _check
 from warploco.robot import END_EFFECTOR_SITES, NUM_JOINTS
 
 wp.set_module_options({"enable_backward": False})
 
-EQ4_TERMS: tuple[str, ...] = (
-    "lin_vel",
-    "yaw_rate",
-    "hand_pos",
-    "action",
-    "action_rate",
-    "prior",
-    "alive",
-    "termination",
-)
-"""Eq. 4 (and its alive/termination options): the first columns, written by :func:`compute_rewards`."""
-SHAPING_TERMS: tuple[str, ...] = (
-    "upright",
-    "base_height",
-    "lin_vel_z",
-    "ang_vel_xy",
-    "feet_air_time",
-    "foot_slip",
-    "joint_limits",
-    "torque",
-    "joint_deviation",
-)
-"""Shaping options: the columns after ``EQ4_TERMS``, written by :func:`shaping_terms`."""
 REWARD_TERMS: tuple[str, ...] = EQ4_TERMS + SHAPING_TERMS
 """Names of the columns of ``terms_out`` / ``episode_sums``."""
 NUM_REWARD_TERMS = len(REWARD_TERMS)

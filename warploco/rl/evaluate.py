@@ -167,7 +167,9 @@ def goal_schedule(
     """
     rng = np.random.default_rng(seed)
     k = len(SCENARIOS)
-    lo, hi = math.ceil(1.0 / dt - 1e-6), math.floor(2.0 / dt + 1e-6)
+    from warploco.kernels.commands import interval_step_range  # the training goals' rule
+
+    lo, hi = interval_step_range((1.0, 2.0), dt)
     scen = np.empty((horizon, num_envs), np.int64)
     target = np.empty((horizon, num_envs), np.int64)
     for e in range(num_envs):
@@ -219,8 +221,9 @@ def evaluate(
     """
     from tensordict import TensorDict
 
-    from warploco.envs.h1_goal import H1GoalEnv, _standing_ee_heading, wp
+    from warploco.envs.h1_goal import H1GoalEnv, wp
     from warploco.imitation.motion_lib import MotionLibrary
+    from warploco.kernels.commands import default_hand_positions
     from warploco.rl.checkpoint import build_actor, load_checkpoint
 
     ckpt = load_checkpoint(checkpoint, device="cpu")
@@ -241,7 +244,7 @@ def evaluate(
     names = list(SCENARIOS)
     goals = torch.tensor([SCENARIOS[n][:3] for n in names], dtype=torch.float32, device=env.torch_device)
     reach = torch.tensor([SCENARIOS[n][3] for n in names], device=env.torch_device)
-    rest = _standing_ee_heading(env.mj_model)[0, :2].reshape(6).astype(np.float32)
+    rest = default_hand_positions(env.mj_model).reshape(6).astype(np.float32)
     pick = torch.as_tensor(targets.reshape(-1, 6)[target_idx], device=env.torch_device)
     rest_t = torch.as_tensor(rest, device=env.torch_device)
     sched_t = torch.as_tensor(sched, device=env.torch_device)

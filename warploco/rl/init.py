@@ -48,14 +48,9 @@ from warploco.kernels import observations as k_obs
 log = logging.getLogger(__name__)
 
 
-def _actor(runner):
-    alg = runner.alg
-    return getattr(alg, "_raw_actor", None) or alg.actor
-
-
 def freeze_actor_normalizer(runner) -> bool:
     """Freeze ``runner``'s actor normaliser at its current statistics; False if it has none."""
-    norm = _actor(runner).obs_normalizer
+    norm = runner.alg.get_policy().obs_normalizer
     if not hasattr(norm, "until"):
         return False
     norm.until = int(norm.count)
@@ -86,7 +81,7 @@ def check_compatible(ckpt: dict, runner, *, source: str | os.PathLike = "<checkp
                 f"{source}: field 'action_scale': {ckpt['action_scale']} vs env control.action_scale "
                 f"{env_cfg.control.action_scale}"
             )
-    actor = _actor(runner)
+    actor = runner.alg.get_policy()
     if ckpt["num_actions"] != runner.env.num_actions:
         raise ValueError(f"{source}: field 'num_actions': {ckpt['num_actions']} vs env {runner.env.num_actions}")
     if getattr(actor, "obs_dim", k_obs.POLICY_OBS_DIM) != k_obs.POLICY_OBS_DIM:
@@ -114,7 +109,7 @@ def apply_pretrained_actor(runner, path: str | os.PathLike, *, init_std: float, 
         raise ValueError(f"init_std must be > 0, got {init_std}")
     ckpt = P.load_actor_checkpoint(path)
     check_compatible(ckpt, runner, source=path)
-    actor = _actor(runner)
+    actor = runner.alg.get_policy()
     dev = next(actor.parameters()).device
     state = {k: v for k, v in ckpt["actor_state_dict"].items() if not k.startswith("obs_normalizer.")}
     norm = actor.obs_normalizer

@@ -5,7 +5,7 @@ folder::
 
     RUN/config.json         the full config (preset, env, runner, sizes, seed, device, command line)
     RUN/train.csv           one row per PPO iteration (:data:`CSV_COLUMNS`)
-    RUN/model_<it>.pt       checkpoints (atomic: temp file + rename), every ``save_interval``
+    RUN/model_<it>.pt       checkpoints (atomic: temp file + rename), one per ``save_interval``
                             iterations and at the end; ``latest_checkpoint(RUN)`` finds the newest
     RUN/events.*            TensorBoard logs (rsl-rl's table + our per-term rewards and errors)
     RUN/report.json         summary of the last call (env steps, wall time, throughput)
@@ -109,7 +109,6 @@ class WarplocoRunner(OnPolicyRunner):
             from warploco.rl.distributed import normalize_advantages_globally
 
             normalize_advantages_globally(self.alg)
-        self.wl_cfg = cfg
         self.meta = meta
         self.updates = 0
         self.wall_s = 0.0
@@ -126,10 +125,10 @@ class WarplocoRunner(OnPolicyRunner):
         self._err_sum = torch.zeros(3, device=dev)
         self._falls = torch.zeros((), device=dev)
         self._steps_in_it = 0
-        self._t0 = None
-        # Checkpoints come from the chunked learn() calls of train() (each saves at its end); rsl-rl's
-        # own periodic save inside learn() would duplicate them under other names.
-        self.cfg["save_interval"] = 1 << 62
+        # Checkpoints come from the chunked learn() calls of train(): each saves once, at its end.
+        # rsl-rl's periodic save (``it % save_interval == 0``, true at a fresh run's first iteration
+        # whatever the interval) is skipped by save() unless the iteration logged last is the final one.
+        self._final_it = True
         self.logger.process_env_step = self._process_env_step  # sync-free replacement
         self._rsl_log = self.logger.log
         self.logger.log = self._log
@@ -173,7 +172,7 @@ class WarplocoRunner(OnPolicyRunner):
         mask = torch.stack(self._done_mask)
         rets, lens = torch.stack(self._done_ret)[mask], torch.stack(self._done_len)[mask]
         if self.dist is None:
-            n_done = int(mask.sum())  # the iteration's one host sync
+            n_done = int(mask.sum())  # host syncs: once per PPO iteration, not per env step
             self.logger.rewbuffer.extend(rets[-100:].tolist())
             self.logger.lenbuffer.extend(lens[-100:].tolist())
             errs = (self._err_sum / max(self._steps_in_it, 1)).tolist()
@@ -218,8 +217,8 @@ class WarplocoRunner(OnPolicyRunner):
         if self.logger.writer is not None:
             for k in ("lin_vel_error", "yaw_rate_error", "hand_pos_error", "fall_rate"):
                 self.logger.writer.add_scalar(f"Goal/{k}", row[k], kw["it"])
-        self.last_row = row
-        if self.dist is not None and (kw["it"] % self.cfg["save_interval"] == 0 or kw["it"] == kw["total_it"] - 1):
+        self._final_it = kw["it"] == kw["total_it"] - 1
+        if self.dist is not None and self._final_it:
             # rsl-rl saves after this (rank 0 only): collect the other ranks' training state now
             from warploco.rl.distributed import gather_to_main
 
@@ -232,8 +231,8 @@ class WarplocoRunner(OnPolicyRunner):
 
         Distributed: rank 0 writes, with ``state["world_size"]`` and ``state["rank_states"]`` (ranks
         1.., gathered at the iteration's log); the other ranks write nothing."""
-        if self.dist is not None and not self.dist.is_main:
-            return
+        if not self._final_it or (self.dist is not None and not self.dist.is_main):
+            return  # rsl-rl's periodic save mid-chunk, or a rank that is not rank 0
         path = str(Path(path).with_name(f"model_{self.updates}.pt"))  # named by PPO updates done
         saved = self.alg.save()
         saved["iter"] = self.current_learning_iteration
@@ -422,7 +421,8 @@ def train(
             break
     wall_call = time.perf_counter() - t_start
     path = Path(run_dir) / f"model_{runner.updates}.pt"
-    runner.save(str(path))  # the final state (learn's own final save wrote the same file)
+    # the final state: written by the last learn() call's own save (or, when no update ran, the
+    # checkpoint this call resumed from)
     steps_call = (runner.updates - u_start) * cfg.num_envs * cfg.runner.num_steps_per_env
     result = TrainResult(
         run_dir=run_dir,
