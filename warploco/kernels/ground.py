@@ -9,6 +9,10 @@ inertial frames, joint anchors, geoms, sites, subtree centres of mass; the world
 holds the robot too, its mass is the robot's). A pure translation leaves
 orientations and com-based quantities unchanged, so the result equals a fresh ``kinematics`` call on
 the shifted state without paying for one. Envs outside the mask are not written.
+(``subtree_com`` is MuJoCo's ``com_pos`` output, not ``kinematics``': where only ``kinematics`` ran
+before this kernel, as in ``H1GoalEnv``'s reset, the shifted ``subtree_com`` of a reset env is still
+the pre-reset one. The env reads it there only for end-effector velocities it discards, and the next
+physics step recomputes it.)
 
 Shapes: N worlds, NQ qpos size, G geoms, B bodies, J joints, S sites; ``*_ids`` select the robot's.
 """
