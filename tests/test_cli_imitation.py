@@ -33,7 +33,9 @@ def test_retarget_skips_a_bad_clip(amass_root, tmp_path, capsys):
         "# selection\nSynthetic/walk_1p0_poses.npz\nSynthetic/stand_poses.npz\nSynthetic/broken_poses.npz\n"
     )
     out = tmp_path / "out" / "lib.npz"
-    cli.main(["retarget", "--amass-root", str(broken), "--clips", str(clips), "--out", str(out), "--device", "cpu"])
+    with pytest.raises(SystemExit) as failed:  # some clips failed: exit 2, the good ones written
+        cli.main(["retarget", "--amass-root", str(broken), "--clips", str(clips), "--out", str(out), "--device", "cpu"])
+    assert failed.value.code == 2
     lib = MotionLibrary.load(out)
     assert lib.clip_names == ("Synthetic/walk_1p0_poses", "Synthetic/stand_poses")
     report = json.loads(out.with_suffix(".report.json").read_text())

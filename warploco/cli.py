@@ -86,53 +86,6 @@ def synth(out: Path, seed: int = 0) -> None:
     log.info("wrote %d clips to %s", len(paths), Path(out) / "Synthetic")
 
 
-def retarget(
-    amass_root: Path,
-    out: Path,
-    clips: list[str] = ["**/*_poses.npz", "**/*_stageii.npz", "**/*.bvh"],  # noqa: B006 (tyro default)
-    device: str | None = None,
-    strict: bool = False,
-    body_model: Path | None = None,
-    rig: str | None = None,
-) -> None:
-    """Retarget AMASS clips and BVH files to the H1: write the motion library OUT (.npz) and OUT's
-    .report.json, and print the per-clip quality table.
-
-    Args:
-        amass_root: Root folder of the clips (AMASS root; absolute globs may point elsewhere).
-        out: Motion library file to write (.npz); the report goes next to it (lib.report.json).
-        clips: Clip files relative to the root: globs and/or list files (one path or glob per line);
-            AMASS .npz and .bvh are told apart by extension and may be mixed.
-        device: `cpu`, `cuda:0`, ... (default: CUDA when present, else CPU).
-        strict: Fail on the first bad clip instead of skipping it.
-        body_model: SMPL-H / SMPL-X body-model .npz (J_regressor, v_template, shapedirs) for each
-            AMASS clip's exact skeleton (default: the neutral mean-shape skeleton).
-        rig: BVH rig for every .bvh: `cmu_cgspeed`, `cmu_3dsmax`, `lafan1` or a JSON / TOML mapping
-            file (unit, up, [joints] SMPL joint -> BVH joint); default: detected from the joint names.
-    """
-    from warploco.imitation import amass, quality
-    from warploco.imitation import retarget as _retarget
-
-    out = Path(out)
-    if out.suffix != ".npz":
-        log.error("--out %s: the motion library must be an .npz file", out)
-        sys.exit(2)
-    try:
-        paths = amass.select_clips(amass_root, clips)
-        result = _retarget.retarget_files(
-            paths, amass_root=amass_root, device=device, strict=strict, body_model=body_model, rig=rig
-        )
-    except (ValueError, RuntimeError) as exc:  # bad inputs (ClipError, BodyModelError are ValueErrors)
-        log.error("%s", exc)
-        sys.exit(1)
-    print(quality.format_table(result.report))
-    if result.library is None:
-        log.error("no clip could be retargeted; nothing written")
-        sys.exit(1)
-    report = result.save(out)
-    log.info("wrote %s (%d clips, %d frames) and %s", out, result.library.num_clips, result.library.num_frames, report)
-
-
 def bench(
     device: str | None = None,
     num_envs: list[int] | None = None,
@@ -163,7 +116,7 @@ def _commands() -> dict:
     own a ``COMMANDS`` dict so that stages add commands without touching this file."""
     from warploco import cli_export, cli_imitation, cli_rl
 
-    cmds = {"assets": assets, "synth": synth, "retarget": retarget, "bench": bench, "demo": demo}
+    cmds = {"assets": assets, "synth": synth, "bench": bench, "demo": demo}
     for mod in (cli_imitation, cli_rl, cli_export):
         for name, fn in mod.COMMANDS.items():
             if name in cmds:
@@ -172,8 +125,25 @@ def _commands() -> dict:
     return cmds
 
 
-USER_ERRORS = (ValueError, FileNotFoundError, FileExistsError, NotADirectoryError, IsADirectoryError, PermissionError)
-"""Exceptions that mean bad input (a file, a field, an argument): reported in one line, exit 2."""
+USER_ERRORS = (
+    ValueError,
+    FileNotFoundError,
+    FileExistsError,
+    NotADirectoryError,
+    IsADirectoryError,
+    PermissionError,
+    MemoryError,
+)
+"""Exceptions that mean bad input (a file, a field, an argument, a size the device cannot hold):
+reported in one line, exit 2."""
+
+
+def _os_error_line(exc: OSError) -> str:
+    """One line for an ``OSError`` (read-only or full file system, ...): the path and the cause."""
+    cause = exc.strerror or str(exc)
+    if exc.filename is not None:
+        return f"{exc.filename}: {cause}"
+    return cause
 
 
 def main(argv: Annotated[list[str] | None, tyro.conf.Suppress] = None) -> None:
@@ -190,8 +160,21 @@ def main(argv: Annotated[list[str] | None, tyro.conf.Suppress] = None) -> None:
     except USER_ERRORS as exc:
         if os.environ.get("WARPLOCO_DEBUG"):
             raise
-        log.error("%s", exc)
+        if isinstance(exc, OSError) and exc.filename is not None and str(exc).startswith("[Errno"):
+            log.error("%s", _os_error_line(exc))  # a raw OSError: path and cause, not "[Errno 13] ..."
+        else:
+            log.error("%s", exc)
         sys.exit(2)
+    except OSError as exc:  # a read-only or full file system, a vanished folder, ...
+        if os.environ.get("WARPLOCO_DEBUG"):
+            raise
+        log.error("%s", _os_error_line(exc))
+        sys.exit(2)
+    except KeyboardInterrupt:
+        if os.environ.get("WARPLOCO_DEBUG"):
+            raise
+        log.error("interrupted (Ctrl-C)")
+        sys.exit(130)
 
 
 if __name__ == "__main__":

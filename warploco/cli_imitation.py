@@ -151,5 +151,79 @@ def _loss_table(first: dict, last: dict, dagger_last: dict | None) -> str:
     return "\n".join(lines)
 
 
-COMMANDS: dict = {"pretrain": pretrain}
+def retarget(
+    amass_root: Path,
+    out: Path,
+    clips: list[str] = ["**/*_poses.npz", "**/*_stageii.npz", "**/*.bvh"],  # noqa: B006 (tyro default)
+    device: str | None = None,
+    strict: bool = False,
+    body_model: Path | None = None,
+    rig: str | None = None,
+    fps: float = 50.0,
+    resume: bool = True,
+    progress: bool = True,
+    batch_frames: int | None = None,
+) -> None:
+    """Retarget AMASS clips and BVH files to the H1: write the motion library OUT (.npz) and OUT's
+    .report.json, and print the per-clip quality table. Streams (batches of --batch-frames frames,
+    each written as a shard under OUT's .parts folder, so thousands of clips run in bounded memory),
+    resumes an interrupted run from that folder, and skips bad clips (each named with its reason in
+    the report). Exit status: 0 all clips retargeted, 2 some failed (the good ones are written),
+    1 none could be retargeted or the inputs are unusable (nothing written).
+
+    Args:
+        amass_root: Root folder of the clips (AMASS root; absolute globs may point elsewhere).
+        out: Motion library file to write (.npz); the report goes next to it (lib.report.json).
+        clips: Clip files relative to the root: globs and/or list files (one path or glob per line);
+            AMASS .npz and .bvh are told apart by extension and may be mixed.
+        device: `cpu`, `cuda:0`, ... (default: CUDA when present, else CPU).
+        strict: Fail on the first bad clip instead of skipping it.
+        body_model: SMPL-H / SMPL-X body-model .npz (J_regressor, v_template, shapedirs) for each
+            AMASS clip's exact skeleton (default: the neutral mean-shape skeleton).
+        rig: BVH rig for every .bvh: `cmu_cgspeed`, `cmu_3dsmax`, `lafan1` or a JSON / TOML mapping
+            file (unit, up, [joints] SMPL joint -> BVH joint); default: detected from the joint names.
+        fps: Output frame rate [Hz].
+        resume: Continue an interrupted run from OUT's .parts folder (--no-resume starts afresh).
+        progress: Show the progress bar (clips, frames/s).
+        batch_frames: Frames solved together (default: the retarget config's, 262144).
+    """
+    import dataclasses
+    import sys
+
+    from warploco.imitation import amass, quality
+    from warploco.imitation import retarget as _retarget
+
+    out = Path(out)
+    if out.suffix != ".npz":
+        log.error("--out %s: the motion library must be an .npz file", out)
+        sys.exit(1)
+    config = _retarget.RetargetConfig()
+    if batch_frames is not None:
+        if batch_frames < 1:
+            log.error("--batch-frames must be >= 1, got %d", batch_frames)
+            sys.exit(1)
+        config = dataclasses.replace(config, max_batch_frames=batch_frames)
+    try:
+        paths = amass.select_clips(amass_root, clips)
+        result = _retarget.retarget_stream(
+            paths, out=out, amass_root=amass_root, config=config, device=device, strict=strict,
+            body_model=body_model, rig=rig, fps=fps, resume=resume, progress=progress,
+        )  # fmt: skip
+    except (ValueError, RuntimeError) as exc:  # bad inputs (ClipError, BodyModelError are ValueErrors)
+        log.error("%s", exc)
+        sys.exit(1)
+    print(quality.format_table(result.report))
+    if result.library is None:
+        log.error("no clip could be retargeted; nothing written")
+        sys.exit(1)
+    n = len(result.report["clips"])
+    log.info("wrote %s (%d clips, %d frames) and %s", out, n, result.report["timing"]["frames"],
+             out.with_suffix(".report.json"))  # fmt: skip
+    if result.failed:
+        log.error("%d of %d clips failed (named in %s)", len(result.failed), n + len(result.failed),
+                  out.with_suffix(".report.json"))  # fmt: skip
+        sys.exit(2)
+
+
+COMMANDS: dict = {"pretrain": pretrain, "retarget": retarget}
 """Subcommand name -> function, merged into ``warploco.cli``."""

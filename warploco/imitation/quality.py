@@ -81,17 +81,59 @@ def horizontal_speed(points: np.ndarray, fps: float) -> np.ndarray:
 
 
 def stance_mask(
-    points: np.ndarray, fps: float, *, height: float = STANCE_HEIGHT, speed: float = STANCE_SPEED
+    points: np.ndarray,
+    fps: float,
+    *,
+    height: float = STANCE_HEIGHT,
+    speed: float = STANCE_SPEED,
+    hold_height: float | None = None,
+    hold_speed: float | None = None,
 ) -> np.ndarray:
-    """Contact frames of each point (T, F) bool: slower than ``speed`` [m/s] horizontally and less
-    than ``height`` [m] above the point's floor level (:func:`floor_level`).
+    """Contact frames of each point (T, F) bool, with hysteresis per point: a contact starts where the
+    point is slower than ``speed`` [m/s] horizontally and less than ``height`` [m] above its floor
+    level (:func:`floor_level`), and lasts as long as it stays slower than ``hold_speed`` and lower
+    than ``hold_height`` (default: :data:`STANCE_HOLD_HEIGHT`, :data:`STANCE_HOLD_SPEED`, never
+    below the entry thresholds). A contact is thus a run of "hold" frames that contains at least
+    one "enter" frame: a fast footwork step that dips above the strict thresholds for a frame or two
+    mid-stance stays one contact instead of flickering, and a foot that is only low (or only slow)
+    never starts one. ``hold_height=height, hold_speed=speed`` gives the plain (no hysteresis) mask.
 
     Args:
         points: (T, F, 3) world positions [m], z up.
         fps: frame rate [Hz].
     """
-    slow = horizontal_speed(points, fps) < speed
-    return slow & (points[..., 2] - floor_level(points[..., 2], slow, fps) < height)
+    hold_height = max(height, STANCE_HOLD_HEIGHT if hold_height is None else hold_height)
+    hold_speed = max(speed, STANCE_HOLD_SPEED if hold_speed is None else hold_speed)
+    v = horizontal_speed(points, fps)
+    slow = v < speed
+    above = points[..., 2] - floor_level(points[..., 2], slow, fps)
+    enter = slow & (above < height)
+    hold = (v < hold_speed) & (above < hold_height)
+    return hysteresis(enter, hold)
+
+
+STANCE_HOLD_HEIGHT = 0.045
+"""Stance hysteresis: a contact, once started, lasts while the point stays below this height [m] ..."""
+STANCE_HOLD_SPEED = 0.35
+"""... and slower than this [m/s] (:func:`stance_mask`)."""
+
+
+def hysteresis(enter: np.ndarray, hold: np.ndarray) -> np.ndarray:
+    """Per column of (T, F) bool masks: the runs of ``hold | enter`` that contain an ``enter`` frame."""
+    enter = np.asarray(enter, dtype=bool)
+    hold = np.asarray(hold, dtype=bool) | enter
+    out = np.zeros_like(hold)
+    for f in range(hold.shape[1]):
+        for s0, s1 in _runs(hold[:, f]):
+            if enter[s0:s1, f].any():
+                out[s0:s1, f] = True
+    return out
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """[start, end) of every run of True in a 1-D mask."""
+    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True))
 
 
 FLOOR_WINDOW = 1.0
@@ -144,6 +186,83 @@ def foot_skate(foot_pos: np.ndarray, fps: float, stance: np.ndarray) -> float:
     return float(step[both].mean())
 
 
+JERK_RATE = 30.0
+"""Rate [Hz] at which the joint jerk is also reported (``joint_jerk_30hz``): the rate of the public
+H1 retarget it is compared with (issue 21)."""
+NEAR_FLOOR = 0.03
+"""Near-floor foot frame: a robot foot point less than this [m] above its grounded height (the sole
+capsule radius) on two consecutive frames (:func:`near_floor_skate`)."""
+FAST_SKATE = (0.5, 1.0)
+"""Speeds [m/s] whose share of the near-floor foot frames is reported (``skate_share_0p5``, ``_1p0``)."""
+
+
+def joint_jerk(q: np.ndarray, fps: float, *, rate: float | None = None) -> float:
+    """Mean absolute joint jerk [rad/s^3]: third finite differences of ``q`` (T, J) [rad] at ``fps``
+    [Hz], |q[t+3] - 3 q[t+2] + 3 q[t+1] - q[t]| * fps^3, averaged over frames and joints.
+
+    With ``rate`` [Hz], ``q`` is first resampled to that rate by linear interpolation in time (the
+    clip's first frame kept), so that clips at different output rates compare at one rate. 0.0 for
+    fewer than 4 frames (at that rate)."""
+    q = np.asarray(q, dtype=np.float64)
+    if q.ndim != 2:
+        raise ValueError(f"joint_jerk: expected q (T, J), got {q.shape}")
+    if rate is not None and rate != fps:
+        t_end = (q.shape[0] - 1) / fps
+        t_new = np.arange(int(np.floor(t_end * rate + 1e-9)) + 1) / rate
+        t_old = np.arange(q.shape[0]) / fps
+        q = np.stack([np.interp(t_new, t_old, q[:, j]) for j in range(q.shape[1])], axis=-1)
+        fps = rate
+    if q.shape[0] < 4:
+        return 0.0
+    return float(np.abs(np.diff(q, n=3, axis=0)).mean() * fps**3)
+
+
+def point_jerk(points: np.ndarray, fps: float, *, rate: float | None = None) -> float:
+    """Mean absolute jerk [m/s^3] of points (T, K, 3) [m] per coordinate (:func:`joint_jerk` of the
+    flattened coordinates): of the robot's key points, and of the scaled human joints beside it (the
+    jerk the source motion itself has, which a faithful retarget cannot remove)."""
+    points = np.asarray(points, dtype=np.float64)
+    return joint_jerk(points.reshape(points.shape[0], -1), fps, rate=rate)
+
+
+def near_floor_skate(
+    foot_pos: np.ndarray,
+    fps: float,
+    *,
+    ground: float = robot.FOOT_CAPSULE_RADIUS,
+    height: float = NEAR_FLOOR,
+    fast: Sequence[float] = FAST_SKATE,
+) -> dict[str, float]:
+    """Foot skate measured on the robot's own near-floor frames (no source stance involved).
+
+    A pair of consecutive frames counts for a foot point when the point is less than ``height``
+    above ``ground`` on both; its speed is |x_xy[t+1] - x_xy[t]| * fps. This is the measure of the
+    public comparison in issue 21 (a near-floor foot that moves fast slides, whatever the source did):
+    unlike :func:`foot_skate` it also sees frames that the source calls swing.
+
+    Args:
+        foot_pos: (T >= 2, F, 3) world positions [m] of the foot points.
+        fps: frame rate [Hz].
+
+    Returns: ``skate_floor_mean``, ``skate_floor_median`` [m/s], and ``skate_share_<v>`` (``0p5``,
+    ``1p0``) the fraction of the counted frame pairs faster than each speed in ``fast``; all 0.0
+    when no pair counts.
+    """
+    foot_pos = np.asarray(foot_pos, dtype=np.float64)
+    if foot_pos.ndim != 3 or foot_pos.shape[-1] != 3 or foot_pos.shape[0] < 2:
+        raise ValueError(f"near_floor_skate: expected foot_pos (T >= 2, F, 3), got {foot_pos.shape}")
+    low = foot_pos[..., 2] - ground < height
+    both = low[1:] & low[:-1]
+    speed = np.linalg.norm(np.diff(foot_pos[..., :2], axis=0), axis=-1)[both] * fps
+    out = {
+        "skate_floor_mean": float(speed.mean()) if speed.size else 0.0,
+        "skate_floor_median": float(np.median(speed)) if speed.size else 0.0,
+    }
+    for v in fast:
+        out[f"skate_share_{v:.1f}".replace(".", "p")] = float((speed > v).mean()) if speed.size else 0.0
+    return out
+
+
 def foot_contacts(
     stance: np.ndarray,
     foot_targets: np.ndarray,
@@ -171,9 +290,19 @@ def source_feet(motion: HumanMotion) -> np.ndarray:
     return motion.joint_pos[:, [JOINT_INDEX[j] for j in SOURCE_FOOT_JOINTS]]
 
 
-def source_stance(motion: HumanMotion, *, height: float = STANCE_HEIGHT, speed: float = STANCE_SPEED) -> np.ndarray:
-    """Stance frames of the source's left / right foot (:func:`stance_mask` of its balls). Shape: (T, 2), bool."""
-    return stance_mask(source_feet(motion), motion.fps, height=height, speed=speed)
+def source_stance(
+    motion: HumanMotion,
+    *,
+    height: float = STANCE_HEIGHT,
+    speed: float = STANCE_SPEED,
+    hold_height: float | None = None,
+    hold_speed: float | None = None,
+) -> np.ndarray:
+    """Stance frames of the source's left / right foot (:func:`stance_mask` of its balls, with its
+    hysteresis). Shape: (T, 2), bool."""
+    return stance_mask(
+        source_feet(motion), motion.fps, height=height, speed=speed, hold_height=hold_height, hold_speed=hold_speed
+    )
 
 
 def source_foot_skate(
@@ -284,8 +413,22 @@ def clip_metrics(
             "root_path_err": float(np.linalg.norm(root_pos - source_root_pos, axis=-1).mean()),
             "heading_err": float(np.rad2deg(np.abs(dyaw)).mean()),
         }
+    src = np.asarray(source_feet_pos, dtype=np.float64).copy()
+    src[..., 2] -= floor_level(src[..., 2], horizontal_speed(src, fps) < STANCE_SPEED, fps)
+    floor = near_floor_skate(points[:, feet], fps)
+    with_human = points[:, has_human]
+    jerks = {
+        "point_jerk_30hz": point_jerk(with_human, fps, rate=JERK_RATE),
+        "source_point_jerk_30hz": point_jerk(human_targets[:, has_human], fps, rate=JERK_RATE),
+    }
+    src_floor = near_floor_skate(src, fps, ground=0.0)
     return {
         **extra,
+        "jerk": joint_jerk(q, fps),
+        "jerk_30hz": joint_jerk(q, fps, rate=JERK_RATE),
+        **jerks,
+        **floor,
+        **{f"source_{k}": v for k, v in src_floor.items()},
         "kp_err_mean": float(err.mean()),
         "kp_err_max": float(err.max()),
         "kp_err_human_mean": float(err_h.mean()),
@@ -296,6 +439,11 @@ def clip_metrics(
         "source_foot_skate": foot_skate(source_feet_pos, fps, stance),
         "penetration": float(max(0.0, -lowest.min())),
     }
+
+
+_FLOOR_KEYS = ("skate_floor_mean", "skate_floor_median", "skate_share_0p5", "skate_share_1p0")
+_OPTIONAL_AVG = ("jerk", "jerk_30hz", "point_jerk_30hz", "source_point_jerk_30hz", *_FLOOR_KEYS)
+_OPTIONAL_AVG += tuple(f"source_{k}" for k in _FLOOR_KEYS)
 
 
 def summarize(clips: Sequence[dict]) -> dict:
@@ -321,6 +469,8 @@ def summarize(clips: Sequence[dict]) -> dict:
         "foot_skate": avg("foot_skate"),
         "source_foot_skate": avg("source_foot_skate"),
         "penetration": top("penetration"),
+        **{k: avg(k) for k in _OPTIONAL_AVG if all(k in c for c in clips)},
+        **({"jerk_30hz_max": top("jerk_30hz")} if all("jerk_30hz" in c for c in clips) else {}),
         **{k: avg(k) for k in ("root_path_err", "heading_err") if all(k in c for c in clips)},
     }
 
@@ -338,6 +488,13 @@ _COLUMNS = (
     ("skate [m/s]", "foot_skate", "{:.4f}"),
     ("src skate [m/s]", "source_foot_skate", "{:.4f}"),
     ("penetr. [m]", "penetration", "{:.4f}"),
+    ("jerk [rad/s3]", "jerk", "{:.0f}"),
+    ("jerk 30Hz", "jerk_30hz", "{:.0f}"),
+    ("pt jerk 30Hz [m/s3]", "point_jerk_30hz", "{:.0f}"),
+    ("src pt jerk", "source_point_jerk_30hz", "{:.0f}"),
+    ("floor skate [m/s]", "skate_floor_mean", "{:.3f}"),
+    ("> 0.5 m/s", "skate_share_0p5", "{:.1%}"),
+    ("src floor skate", "source_skate_floor_mean", "{:.3f}"),
     ("root err [m]", "root_path_err", "{:.4f}"),
     ("heading err [deg]", "heading_err", "{:.2f}"),
 )

@@ -127,6 +127,27 @@ class RetargetConfig:
     """Contact: SMPL ball of the foot less than this above its lowest point in the clip [m] ..."""
     stance_speed: float = quality.STANCE_SPEED
     """... and slower than this horizontally [m/s]."""
+    stance_hold_height: float = quality.STANCE_HOLD_HEIGHT
+    """Contact hysteresis: a started stance lasts while the ball stays below this height [m] ..."""
+    stance_hold_speed: float = quality.STANCE_HOLD_SPEED
+    """... and slower than this [m/s] (:func:`warploco.imitation.quality.stance_mask`)."""
+    trunk_to_pelvis: float = 1.0
+    """Share of the human trunk's lean over its pelvis (the swing of spine3 relative to the pelvis:
+    pitch and roll, not the twist) that the H1's pelvis takes (:func:`trunk_pelvis_rotation`): the H1
+    has only a torso yaw joint, so a stooped trunk must come from the pelvis orientation, with the
+    hips' pitch keeping the legs where the human's are. 0: the pelvis follows the human pelvis."""
+    swing_clearance: bool = True
+    """Raise swinging feet to the source ball's height above its floor (:func:`_lift_swing_feet`)."""
+    polish_passes: int = 1
+    """Smoothing passes after the second IK pass: smooth (``polish_sigma``), then ``polish_iterations``
+    LM iterations pulled toward the smoothed trajectory with ``polish_reg`` (the jerk term: a
+    redundant joint, e.g. a straight arm's shoulder yaw, keeps its smoothed path)."""
+    polish_sigma: float = 2.5
+    """Gaussian smoothing of the polish passes [frames at the output rate]."""
+    polish_reg: float = 0.2
+    """Pull toward the smoothed trajectory in the polish passes [1/rad^2]."""
+    polish_iterations: int = 4
+    """LM iterations per polish pass."""
     stance_lock_z: float = 1.0
     """Share of the vertical stance lock (ball to the ground) applied."""
     stance_lock_xy: float = 1.0
@@ -231,8 +252,16 @@ def build_targets(
     kps = config.keypoints
     index = {k.name: i for i, k in enumerate(kps)}
     n = motion.num_frames
-    stance = quality.source_stance(motion, height=config.stance_height, speed=config.stance_speed)
+    stance = quality.source_stance(
+        motion,
+        height=config.stance_height,
+        speed=config.stance_speed,
+        hold_height=config.stance_hold_height,
+        hold_speed=config.stance_hold_speed,
+    )
     jrot = motion.joint_rot.copy()
+    pel = JOINT_INDEX["pelvis"]
+    jrot[:, pel] = trunk_pelvis_rotation(jrot[:, pel], jrot[:, JOINT_INDEX["spine3"]], config.trunk_to_pelvis)
     for f, side in enumerate(("left", "right")):
         a = JOINT_INDEX[f"{side}_ankle"]
         pitch = foot_pitch_offset(motion, side, stance[:, f], config.max_foot_pitch)
@@ -287,8 +316,52 @@ def build_targets(
                 known[[0, -1]] = True
                 rel = _interp_gaps(np.nan_to_num(corr[f] - body), known)
                 tgt[:, [index[f"{side}_{x}"] for x in ("ankle", "foot", "ball")]] += rel[:, None]
+    if config.swing_clearance:
+        _lift_swing_feet(tgt, motion, stance, scale, index, ground)
     root_quat = rot.quat_mul(jrot[:, JOINT_INDEX["pelvis"]], rot.matrix_to_quat(SMPL_TO_ROBOT.T))
     return Targets(pos=tgt, weight=weights, root_quat=rot.quat_continuous(root_quat), stance=stance, human_pos=human)
+
+
+def _lift_swing_feet(tgt: np.ndarray, motion: HumanMotion, stance: np.ndarray, scale: float, index: dict,
+                     ground: float) -> None:  # fmt: skip
+    """Swing clearance, in place: off stance, each foot's targets (ankle, foot site, ball) are raised
+    (smoothly, never lowered) until the ball and the foot site are at least as high above the ground
+    as the source's ball is above its floor (scaled). The H1's foot, hung from the re-posed leg, can
+    otherwise pass 1-2 cm over the floor at 3-4 m/s in mid-swing where the human's toes clear it by
+    several cm: a near-floor foot moving fast, which is what the near-floor skate counts."""
+    src = quality.source_feet(motion)
+    slow = quality.horizontal_speed(src, motion.fps) < quality.STANCE_SPEED
+    h = scale * (src[..., 2] - quality.floor_level(src[..., 2], slow, motion.fps))  # (T, 2)
+    for f, side in enumerate(("left", "right")):
+        pts = [index[f"{side}_{x}"] for x in ("ankle", "foot", "ball")]
+        need = np.maximum(ground + h[:, f : f + 1] - tgt[:, pts[1:], 2], 0.0).max(axis=1)
+        need[stance[:, f]] = 0.0
+        lift = np.maximum(need, smooth(need[:, None], 2.0)[:, 0])
+        lift[stance[:, f]] = 0.0  # a locked stance stays on the ground
+        tgt[:, pts, 2] += lift[:, None]
+
+
+def trunk_pelvis_rotation(pelvis: np.ndarray, chest: np.ndarray, share: float = 1.0) -> np.ndarray:
+    """The pelvis orientation (T, 4) that carries the trunk's lean: the human pelvis ``pelvis``
+    (T, 4), turned by ``share`` of the swing (the rotation without twist about the SMPL up axis y)
+    from its own orientation to the chest's ``chest`` (spine3, T, 4).
+
+    The H1's torso is rigid above the pelvis but for a yaw joint about the pelvis's up axis, so its
+    shoulders can only hang where the human's are if the pelvis leans with the human trunk; the twist
+    that is left over is the torso yaw. The robot hips then hang from the leaning pelvis while the
+    thighs keep the human's world direction, so the hip pitch (and roll) joints take the lean. What
+    is approximated: the human spine's bend is lumped into one pelvis rotation (the hip joints move
+    back / up with it, by up to ~12 cm at a 45 deg stoop; the stance lock then moves the whole body
+    so the feet stay planted), and the spine's lateral bend goes to the pelvis roll the same way.
+    """
+    up = np.array([0.0, 1.0, 0.0])
+    rel = rot.quat_mul(rot.quat_conj(pelvis), chest)
+    u = rot.quat_rotate(rel, up)
+    axis = np.cross(up, u)
+    sin = np.linalg.norm(axis, axis=-1)
+    ang = np.arctan2(sin, np.clip(u @ up, -1.0, 1.0))
+    aa = np.where(sin[:, None] > 1e-12, axis / np.maximum(sin, 1e-12)[:, None], 0.0) * (share * ang)[:, None]
+    return rot.quat_normalize(rot.quat_mul(pelvis, rot.axis_angle_to_quat(aa)))
 
 
 def foot_pitch_offset(motion: HumanMotion, side: str, stance: np.ndarray, limit: float) -> float:
@@ -424,6 +497,14 @@ def _retarget_batch(clips: list[_Clip], model, geoms: quality.RobotGeoms, config
     rp, rq, q = _solve(
         solver, arrays, (rp, rq, q), q, np.full(model.njoint, config.reg_smooth), config.refine_iterations
     )
+    for _ in range(config.polish_passes):  # the jerk term: smooth, then IK pulled toward the smooth path
+        for s in sl:
+            rp[s] = smooth(rp[s], config.polish_sigma)
+            rq[s] = rot.quat_normalize(smooth(rot.quat_continuous(rq[s]), config.polish_sigma))
+            q[s] = np.clip(smooth(q[s], config.polish_sigma), lo, hi)
+        rp, rq, q = _solve(
+            solver, arrays, (rp, rq, q), q, np.full(model.njoint, config.polish_reg), config.polish_iterations
+        )
     ik_s = time.perf_counter() - t0
     q = np.clip(q, lo, hi)  # float32 -> float64 rounding may sit 1e-8 outside a limit
     xpos, xquat, points = fk.fk_numpy(model, np.concatenate([rp, rq, q], axis=1))
@@ -456,6 +537,7 @@ def retarget_motions(
     strict: bool = False,
     skipped: Sequence[tuple[str, str]] = (),
     clip_info: Sequence[dict] | None = None,
+    progress: bool = True,
 ) -> RetargetResult:
     """Retarget human motions to the H1 (all frames batched). A clip that fails is skipped and
     reported in ``report["skipped"]`` (raised instead if ``strict``).
@@ -466,6 +548,7 @@ def retarget_motions(
         device: Warp device (``cpu``, ``cuda:0``; default CUDA when present).
         skipped: (source, error) pairs of clips already dropped upstream (loading), for the report.
         clip_info: per clip, extra report fields (e.g. ``{"format": "bvh", "rig": "cmu_cgspeed"}``).
+        progress: a progress bar over the batches when there are several.
 
     Returns: the library (None if no clip survived) and the report dict (printable by
     :func:`warploco.imitation.quality.format_table`).
@@ -482,10 +565,7 @@ def retarget_motions(
     if len(fps) != 1:
         raise ValueError(f"retarget_motions: clips must share one frame rate, got {sorted(fps)}")
     skeletons = list(skeletons) if skeletons is not None else [Skeleton.neutral()] * len(motions)
-    model = ik_model(config, device)
-    robot_rest = robot_rest_keypoints(model)
-    geoms = quality.RobotGeoms(model)
-    _warm_up(model)
+    model, robot_rest, geoms = _solver_model(config.keypoints, str(device))
     report = {"device": device, "skipped": [{"source": s, "error": e} for s, e in skipped], "clips": []}
     t_start = time.perf_counter()
     prepared = []
@@ -501,7 +581,7 @@ def retarget_motions(
             report["skipped"].append({"source": motion.source, "error": str(exc)})
     results, ik_s = [], 0.0
     batches = _batches(prepared, config.max_batch_frames)
-    for batch in tqdm(batches, desc="retarget", unit="batch", disable=len(batches) < 2):
+    for batch in tqdm(batches, desc="retarget", unit="batch", disable=len(batches) < 2 or not progress):
         out, dt = _retarget_batch(batch, model, geoms, config)
         ik_s += dt
         results += list(zip(batch, out, strict=True))
@@ -521,7 +601,8 @@ def retarget_motions(
     if kept:
         keys = ("kp_err_mean", "kp_err_max", "kp_err_human_mean", "kp_err_human_max", "limit_violations")
         keys += ("limit_violation_max", "foot_skate", "source_foot_skate", "penetration", "scale")
-        keys += ("root_path_err", "heading_err")
+        keys += ("root_path_err", "heading_err", "jerk", "jerk_30hz", "skate_floor_mean", "skate_share_0p5")
+        keys += ("skate_share_1p0",)
         library = MotionLibrary.from_trajectories(
             fps=fps.pop(),
             clip_names=[c.motion.name for c, *_ in kept],
@@ -553,6 +634,20 @@ def _batches(clips: list[_Clip], max_frames: int) -> list[list[_Clip]]:
     return out + ([cur] if cur else [])
 
 
+_MODELS: dict = {}
+
+
+def _solver_model(keypoints: tuple[KeyPoint, ...], device: str):
+    """(IK model, robot rest key points, geoms) per device and key-point set, built (and the kernels
+    compiled) once per process: a streamed run calls :func:`retarget_motions` once per batch."""
+    key = (keypoints, device)
+    if key not in _MODELS:
+        model = ik_model(RetargetConfig(keypoints=keypoints), device)
+        _warm_up(model)
+        _MODELS[key] = (model, robot_rest_keypoints(model), quality.RobotGeoms(model))
+    return _MODELS[key]
+
+
 def _warm_up(model) -> None:
     """Compile (or load from the cache) the FK and IK kernels outside the timed section."""
     import warp as wp
@@ -564,6 +659,47 @@ def _warm_up(model) -> None:
     w = wp.zeros((1, model.npoint), dtype=wp.float32, device=model.device)
     solver.solve(z, w, wp.zeros((1, model.njoint), dtype=wp.float32, device=model.device),
              wp.ones(model.njoint, dtype=wp.float32, device=model.device), iterations=1)  # fmt: skip
+
+
+def load_motion_file(
+    path: str | Path,
+    *,
+    amass_root: str | Path | None = None,
+    body_model: str | Path | None = None,
+    fps: float = 50.0,
+    rig=None,
+) -> tuple[HumanMotion, Skeleton, dict]:
+    """One clip file -> (motion at ``fps``, its rest skeleton, ``{"format", "rig"}``).
+
+    Raises:
+        ValueError: an unsupported extension (only AMASS ``.npz`` and ``.bvh``), an empty file, or
+            any loader error (:class:`~warploco.imitation.amass.ClipError`, :class:`~warploco.imitation.bvh.BvhError`),
+            each naming the file.
+    """
+    from warploco.imitation import amass, bvh, smpl
+
+    p = Path(path)
+    suffix = p.suffix.lower()
+    if suffix not in amass.CLIP_SUFFIXES:
+        raise ValueError(f"{p}: unsupported file type {suffix or '(none)'!r}; expected an AMASS .npz or a .bvh")
+    if p.is_file() and p.stat().st_size == 0:
+        raise ValueError(f"{p}: field '<file>': empty file (0 bytes)")
+    if suffix == ".bvh":
+        b = bvh.load_motion(p, fps=fps, rig=rig, root=amass_root)
+        return b.motion, b.skeleton, {"format": "bvh", "rig": b.rig}
+    clip = amass.load_clip(p, fps=fps, root=amass_root)
+    skel = smpl.Skeleton.from_body_model(body_model, clip.betas) if body_model else smpl.Skeleton.neutral()
+    return smpl.motion_from_clip(clip, skel), skel, {"format": clip.format, "rig": "smpl"}
+
+
+def _check_loaders(body_model, rig):
+    from warploco.imitation import bvh, smpl
+
+    if body_model is not None:
+        smpl.Skeleton.from_body_model(body_model)  # fail early (and once) on a bad file
+    if rig is not None and not any(str(rig) == r.name for r in bvh.BUILTIN_RIGS):
+        rig = bvh.load_rig(rig)  # fail early on a bad mapping file
+    return rig
 
 
 def retarget_files(
@@ -578,8 +714,9 @@ def retarget_files(
     rig: str | Path | None = None,
 ) -> RetargetResult:
     """Load AMASS clips and BVH files (by extension; resampled to ``fps``), compute their joint
-    trajectories, retarget them. The report records each clip's ``format`` (``smplh`` / ``smplx`` /
-    ``bvh``) and ``rig`` (``smpl`` or the BVH rig).
+    trajectories, retarget them, all in memory (:func:`retarget_stream` streams many clips to disk).
+    The report records each clip's ``format`` (``smplh`` / ``smplx`` / ``bvh``) and ``rig``
+    (``smpl`` or the BVH rig).
 
     Args:
         paths: clip files (e.g. from :func:`warploco.imitation.amass.select_clips`): AMASS ``.npz``, ``.bvh``.
@@ -594,24 +731,13 @@ def retarget_files(
     """
     from tqdm import tqdm
 
-    from warploco.imitation import amass, bvh, smpl
-
     if not paths:
         raise ValueError("retarget_files: empty clip list")
-    if body_model is not None:
-        smpl.Skeleton.from_body_model(body_model)  # fail early (and once) on a bad file
-    if rig is not None and not any(str(rig) == r.name for r in bvh.BUILTIN_RIGS):
-        rig = bvh.load_rig(rig)  # fail early on a bad mapping file
+    rig = _check_loaders(body_model, rig)
     motions, skeletons, skipped, info = [], [], [], []
-    for p in tqdm(paths, desc="load clips", unit="clip"):
+    for p in tqdm(paths, desc="load clips", unit="clip", disable=len(paths) < 50):
         try:
-            if Path(p).suffix.lower() == ".bvh":
-                b = bvh.load_motion(p, fps=fps, rig=rig, root=amass_root)
-                motion, skel, meta = b.motion, b.skeleton, {"format": "bvh", "rig": b.rig}
-            else:
-                clip = amass.load_clip(p, fps=fps, root=amass_root)
-                skel = smpl.Skeleton.from_body_model(body_model, clip.betas) if body_model else smpl.Skeleton.neutral()
-                motion, meta = smpl.motion_from_clip(clip, skel), {"format": clip.format, "rig": "smpl"}
+            motion, skel, meta = load_motion_file(p, amass_root=amass_root, body_model=body_model, fps=fps, rig=rig)
             motions.append(motion)
             skeletons.append(skel)
             info.append(meta)
@@ -625,3 +751,236 @@ def retarget_files(
     return retarget_motions(
         motions, skeletons=skeletons, config=config, device=device, strict=strict, skipped=skipped, clip_info=info
     )
+
+
+# --------------------------------------------------------------------------------------------
+# Streaming driver: thousands of clips, bounded memory, resumable
+
+
+MANIFEST_VERSION = 1
+
+
+@dataclass
+class StreamResult:
+    """What :func:`retarget_stream` wrote: the library (None if no clip survived) and the merged report
+    (``report["skipped"]``: every clip that failed, with its reason)."""
+
+    library: Path | None
+    report: dict
+
+    @property
+    def failed(self) -> list[dict]:
+        return self.report.get("skipped", [])
+
+
+def parts_dir(out: str | Path) -> Path:
+    """The folder of a streamed run's shards and manifest: ``<out stem>.parts`` beside ``out``."""
+    out = Path(out)
+    return out.with_name(out.stem + ".parts")
+
+
+def _settings_key(config: RetargetConfig, fps: float, body_model, rig) -> str:
+    import dataclasses
+
+    d = {k: v for k, v in dataclasses.asdict(config).items() if k not in ("keypoints", "max_batch_frames")}
+    return repr(sorted(d.items())) + f"|fps={fps}|body_model={body_model}|rig={rig}"
+
+
+def retarget_stream(
+    paths: Sequence[str | Path],
+    *,
+    out: str | Path,
+    amass_root: str | Path | None = None,
+    config: RetargetConfig = RetargetConfig(),
+    device: str | None = None,
+    strict: bool = False,
+    body_model: str | Path | None = None,
+    fps: float = 50.0,
+    rig: str | Path | None = None,
+    resume: bool = True,
+    progress: bool = True,
+) -> StreamResult:
+    """Retarget many clip files into the motion library ``out`` (.npz) and its report, streaming.
+
+    Clips are loaded and solved in batches of at most ``config.max_batch_frames`` frames (output
+    rate), so memory is bounded by one batch, whatever the number of clips; on a GPU one batch fills
+    the device (all its frames are solved in parallel). Each finished batch is written as a shard
+    (``<out stem>.parts/shard_<n>.npz`` + its report) and recorded in ``manifest.json`` there,
+    atomically; a bad clip (unsupported, empty, corrupt, non-finite) is recorded with its reason and
+    skipped (raised instead if ``strict``). With ``resume`` an interrupted run picks up where it
+    stopped: clips already in the manifest (done or failed) are not redone, provided the settings
+    match. At the end the shards are merged into ``out`` member by member (one shard's field in
+    memory at a time) and the parts folder is removed. A tqdm bar shows clips and frames/s.
+
+    Raises:
+        ValueError: empty ``paths``, a bad body model / rig file, or a manifest written with other
+            settings (start afresh with ``resume=False``).
+    """
+    import json
+    import shutil
+
+    from tqdm import tqdm
+
+    from warploco.atomic import write_text_atomic
+
+    out = Path(out)
+    if out.suffix != ".npz":
+        raise ValueError(f"{out}: the motion library must be an .npz file")
+    if not paths:
+        raise ValueError("retarget_stream: empty clip list")
+    rig = _check_loaders(body_model, rig)
+    work = parts_dir(out)
+    key = _settings_key(config, fps, body_model, rig)
+    manifest = {"version": MANIFEST_VERSION, "settings": key, "shards": [], "done": [], "failed": []}
+    mpath = work / "manifest.json"
+    if work.exists() and not resume:
+        shutil.rmtree(work)
+    if mpath.exists():
+        old = json.loads(mpath.read_text())
+        if old.get("version") != MANIFEST_VERSION or old.get("settings") != key:
+            raise ValueError(f"{mpath}: written with other settings (config, fps, body model or rig); "
+                             "pass resume=False (--no-resume) to start afresh")  # fmt: skip
+        manifest = old
+        log.info("resuming %s: %d clips done, %d failed", work, len(manifest["done"]), len(manifest["failed"]))
+    work.mkdir(parents=True, exist_ok=True)
+    seen = set(manifest["done"]) | {f["source"] for f in manifest["failed"]}
+    todo = [Path(p) for p in paths if str(p) not in seen]
+
+    def save_manifest():
+        write_text_atomic(mpath, json.dumps(manifest, indent=1) + "\n")
+
+    from warploco.warp_setup import resolve_device
+
+    device = resolve_device(None if device is None else str(device))
+    _solver_model(config.keypoints, str(device))  # compile / load the kernels before the clock starts
+    bar = tqdm(total=len(paths), initial=len(paths) - len(todo), desc="retarget", unit="clip", disable=not progress,
+               dynamic_ncols=True)  # fmt: skip
+    t0 = time.perf_counter()
+    frames_done = 0
+    ik_s = 0.0
+    batch, batch_frames, batch_paths, failed_now, load_failed = [], 0, [], [], 0
+
+    def flush():
+        nonlocal batch, batch_frames, batch_paths, failed_now, load_failed, frames_done, ik_s
+        if batch:
+            res = retarget_motions(
+                [b[0] for b in batch], skeletons=[b[1] for b in batch], config=config, device=device,
+                strict=strict, clip_info=[b[2] for b in batch], progress=False,
+            )  # fmt: skip
+            n = len(manifest["shards"])
+            shard = work / f"shard_{n:05d}.npz"
+            if res.library is not None:
+                res.save(shard)
+                manifest["shards"].append(shard.name)
+            failed_now += res.report["skipped"]
+            frames_done += res.report["timing"]["frames"]
+            ik_s += res.report["timing"]["ik_s"]
+        manifest["done"] += [str(p) for p in batch_paths]
+        manifest["failed"] += failed_now
+        save_manifest()
+        bar.update(len(batch_paths) + load_failed)
+        dt = time.perf_counter() - t0
+        bar.set_postfix_str(f"{frames_done / max(dt, 1e-9):,.0f} frames/s, {len(manifest['failed'])} failed")
+        batch, batch_frames, batch_paths, failed_now, load_failed = [], 0, [], [], 0
+
+    try:
+        for p in todo:
+            try:
+                motion, skel, meta = load_motion_file(p, amass_root=amass_root, body_model=body_model, fps=fps,
+                                                      rig=rig)  # fmt: skip
+            except Exception as exc:
+                if strict:
+                    raise
+                log.warning("skipping %s", exc)
+                failed_now.append({"source": str(p), "error": str(exc)})
+                load_failed += 1
+                continue
+            if batch and batch_frames + motion.num_frames > config.max_batch_frames:
+                flush()
+            batch.append((motion, skel, meta))
+            batch_paths.append(p)
+            batch_frames += motion.num_frames
+        flush()
+    except BaseException:
+        if not manifest["done"] and not manifest["failed"]:  # nothing to resume from: leave nothing behind
+            shutil.rmtree(work, ignore_errors=True)
+        raise
+    finally:
+        bar.close()
+    wall = time.perf_counter() - t0
+    report = merge_shards([work / s for s in manifest["shards"]], out, failed=manifest["failed"])
+    report["timing"] = {
+        "frames": report.get("timing", {}).get("frames", 0),  # in the library (earlier runs' shards too)
+        "frames_this_run": frames_done,
+        "ik_s": ik_s,  # this run's
+        "total_s": wall,  # this run's: loading, targets, IK, shards (compile excluded)
+        "frames_per_s": frames_done / max(wall, 1e-9),
+    }
+    report["device"] = str(device) if device is not None else report.get("device")
+    if report.get("clips"):
+        write_text_atomic(out.with_suffix(".report.json"), json.dumps(report, indent=2) + "\n")
+        shutil.rmtree(work)
+        return StreamResult(library=out, report=report)
+    return StreamResult(library=None, report=report)
+
+
+def merge_shards(shards: Sequence[Path], out: Path, *, failed: Sequence[dict] = ()) -> dict:
+    """Concatenate shard libraries (``MotionLibrary`` files of one run) into ``out`` without loading
+    them whole: each member is written as one ``.npy`` entry of the output zip, shard by shard
+    (``clip_start`` re-based). Returns the merged report (clips, skipped = ``failed``, summary);
+    writes nothing when there are no shards."""
+    import json
+    import zipfile
+
+    from warploco.atomic import atomic_path
+    from warploco.imitation import motion_lib
+
+    report = {"skipped": list(failed), "clips": []}
+    if not shards:
+        return report
+    for s in shards:
+        rep = json.loads(s.with_suffix(".report.json").read_text())
+        report["clips"] += rep["clips"]
+        report.setdefault("device", rep.get("device"))
+    report["summary"] = quality.summarize(report["clips"])
+    report["timing"] = {"frames": sum(c["frames"] for c in report["clips"])}
+    files = [np.load(s, allow_pickle=False) for s in shards]
+    try:
+        keys = files[0].files
+        per_clip = {"clip_names", "clip_sources", "clip_formats", "clip_rigs", "clip_length"}
+        per_clip |= {k for k in keys if k.startswith("metric_")}
+        frame = set(motion_lib._FRAME_FIELDS)
+        with atomic_path(out) as tmp, zipfile.ZipFile(tmp, "w", zipfile.ZIP_STORED, allowZip64=True) as zf:
+            for k in keys:
+                if k in per_clip or k in frame or k == "clip_start":
+                    heads = [f[k] for f in files] if k not in frame else None
+                    if heads is not None:  # small per-clip arrays: concatenate in memory
+                        arr = np.concatenate(heads)
+                        if k == "clip_start":
+                            lengths = np.concatenate([f["clip_length"] for f in files])
+                            arr = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+                        _write_member(zf, k, [arr])
+                    else:
+                        _write_member(zf, k, (f[k] for f in files), first=files[0][k], total=sum(
+                            int(f["clip_length"].sum()) for f in files))  # fmt: skip
+                else:  # run-wide scalars / names: the first shard's
+                    _write_member(zf, k, [files[0][k]])
+    finally:
+        for f in files:
+            f.close()
+    return report
+
+
+def _write_member(zf, key: str, chunks, *, first=None, total: int | None = None) -> None:
+    """One ``key.npy`` entry: a header for the whole array, then each chunk's bytes (C order)."""
+    chunks = iter(chunks)
+    if first is None:
+        first = next(chunks)
+        chunks = iter([first])
+        total = first.shape[0] if first.ndim else None
+    shape = first.shape if total is None else (total, *first.shape[1:])
+    header = {"descr": np.lib.format.dtype_to_descr(first.dtype), "fortran_order": False, "shape": shape}
+    with zf.open(key + ".npy", "w", force_zip64=True) as fh:
+        np.lib.format.write_array_header_2_0(fh, header)
+        for c in chunks:
+            fh.write(np.ascontiguousarray(c, dtype=first.dtype).tobytes())

@@ -79,6 +79,8 @@ class ClipSpec:
         stepping: True for a stepping gait (walks, turns, side steps), False for standing.
         reach_hand: ``"left"`` / ``"right"`` for a standing reach clip, else None.
         step_width: lateral distance between the ankles [m].
+        trunk_pitch: forward lean of the trunk over the pelvis [rad], spread evenly over the three
+            spine joints (a stooped walk: 45 deg = ``pi / 4``).
     """
 
     name: str
@@ -89,6 +91,7 @@ class ClipSpec:
     stepping: bool = True
     reach_hand: str | None = None
     step_width: float = 0.17
+    trunk_pitch: float = 0.0
 
 
 CLIP_SPECS: tuple[ClipSpec, ...] = (
@@ -383,8 +386,9 @@ def synthesize(spec: ClipSpec, *, seed: int = 0, skeleton: Skeleton | None = Non
     # Torso: counter-rotation and counter-roll spread over the spine, slight lean, head steady.
     turn_lead = 0.15 * spec.yaw_rate
     spine_yaw = -0.45 * (p_yaw - heading)
+    lean = np.full(n, 0.01 + spec.trunk_pitch / 3)
     for name in ("spine1", "spine2", "spine3"):
-        local[:, J[name]] = rot.rot_y(spine_yaw) @ rot.rot_z(-0.35 * p_roll) @ rot.rot_x(np.full(n, 0.01))
+        local[:, J[name]] = rot.rot_y(spine_yaw) @ rot.rot_z(-0.35 * p_roll) @ rot.rot_x(lean)
     resid = (p_yaw - heading) + 3 * spine_yaw
     local[:, J["neck"]] = rot.rot_y(-0.5 * resid + 0.5 * turn_lead) @ rot.rot_x(np.full(n, -0.03 - p_tilt / 2))
     local[:, J["head"]] = rot.rot_y(-0.5 * resid + 0.5 * turn_lead) @ rot.rot_z(0.05 * p_roll)
