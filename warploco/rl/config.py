@@ -39,6 +39,13 @@ class PPOCfg:
     use_clipped_value_loss: bool = True
     schedule: str = "adaptive"
     desired_kl: float = 0.01
+    fast: bool = False
+    """Update with :class:`warploco.rl.fast_ppo.FastPPO` (rsl-rl's PPO, same algorithm and checkpoints,
+    without host syncs in the epoch loop; fused Adam; CUDA graphs on CUDA) instead of rsl-rl's ``PPO``."""
+    cuda_graph: bool = True
+    """With ``fast`` on CUDA (one process): minibatch step and rollout inference in CUDA graphs."""
+    tf32_matmul: bool = False
+    """With ``fast`` on CUDA: float32 matmuls on TF32 tensor cores (process-wide; off: full float32)."""
 
 
 @dataclass(kw_only=True)
@@ -89,5 +96,19 @@ def to_rsl_rl(cfg: RunnerCfg) -> dict[str, Any]:
             "activation": p.activation,
             "obs_normalization": p.obs_normalization,
         },
-        "algorithm": {"class_name": "PPO", **dataclasses.asdict(cfg.algorithm)},
+        "algorithm": _algorithm(cfg.algorithm),
     }
+
+
+def _algorithm(a: PPOCfg) -> dict[str, Any]:
+    """rsl-rl's ``algorithm`` dict: ``PPO``, or ``FastPPO`` with its two extra arguments."""
+    d = dataclasses.asdict(a)
+    fast = d.pop("fast")
+    if fast:
+        from warploco.rl.fast_ppo import CLASS_NAME as FAST_PPO
+
+        return {"class_name": FAST_PPO, **d}
+    if a.tf32_matmul:
+        raise ValueError("algorithm.tf32_matmul needs algorithm.fast = True (rsl-rl's PPO has no such option)")
+    del d["cuda_graph"], d["tf32_matmul"]
+    return {"class_name": "PPO", **d}

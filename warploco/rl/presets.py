@@ -125,14 +125,14 @@ def get_preset(name: str) -> TrainCfg:
             save_interval=2,
             logger="tensorboard",
             policy=PolicyCfg(actor_hidden_dims=(64, 64), critic_hidden_dims=(64, 64)),
-            algorithm=PPOCfg(num_learning_epochs=2, num_mini_batches=2),
+            algorithm=PPOCfg(num_learning_epochs=2, num_mini_batches=2, fast=False),
         )
         return TrainCfg(preset=name, env=env, runner=runner, num_envs=8, max_env_steps=3 * 8 * 8, log_interval=8)
     runner = RunnerCfg(
         num_steps_per_env=24,
         save_interval=50,
         policy=PolicyCfg(actor_hidden_dims=(512, 256, 128), critic_hidden_dims=(512, 256, 128)),
-        algorithm=PPOCfg(entropy_coef=0.01),
+        algorithm=PPOCfg(entropy_coef=0.01, fast=True),
     )
     return TrainCfg(
         preset=name, env=env, runner=runner, num_envs=8192, max_env_steps=200_000_000, needs_motion_lib=True
