@@ -1,115 +1,125 @@
-"""rl/evaluate.py: the metrics table equals hand-computed values on a scripted rollout; the schedule; the
-tiny chain train -> checkpoint -> eval -> record through the CLI."""
+"""rl/evaluate.py: the schedule; no one-step command lag; held-out eval seeds; the tiny chain
+train -> checkpoint -> eval (warp engine) -> record through the CLI, strict JSON out."""
 
 from __future__ import annotations
 
-import math
+import json
 
 import numpy as np
 import pytest
 
 from warploco.rl import evaluate as ev
-
-
-def _scripted():
-    """2 envs x 6 steps, scenarios 0 (walk_0.5) then 5 (turn_left); env 1 falls at step 3."""
-    T, E = 6, 2
-    z = lambda v=0.0: np.full((T, E), v, dtype=np.float64)  # noqa: E731
-    scen = np.array([[0, 0], [0, 0], [0, 0], [5, 5], [5, 5], [5, 5]])
-    vel = z()
-    vel[:, 0] = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6]
-    vel[:, 1] = [1.0, 1.0, 1.0, 2.0, 9.0, 9.0]  # steps 4, 5 of env 1 come after its fall: ignored
-    yaw = z(0.5)
-    hand = z(0.02)
-    slip = z(0.1)
-    slip[2, 0] = np.nan  # no foot down at that step: left out of the mean
-    rate = z(1.0)
-    prior = z(0.8)
-    fell = np.zeros((T, E), bool)
-    fell[3, 1] = True
-    fell[5, 1] = True  # a second episode's fall: not counted
-    return ev.Trace(
-        dt=0.5,
-        scenario=scen,
-        vel_error=vel,
-        yaw_error=yaw,
-        hand_error=hand,
-        foot_slip=slip,
-        action_rate=rate,
-        prior=prior,
-        fell=fell,
-    )
-
-
-def test_metrics_equal_hand_computed_values():
-    table = {r["scenario"]: r for r in ev.compute_metrics(_scripted())}
-    assert list(table) == ["walk_0.5", "turn_left", "all"]
-    walk, turn, all_ = table["walk_0.5"], table["turn_left"], table["all"]
-    # walk_0.5: steps 0-2 of both envs
-    assert walk["vel_error"] == pytest.approx((0.1 + 0.2 + 0.3 + 1.0 * 3) / 6)
-    assert walk["foot_slip"] == pytest.approx(0.1) and walk["steps"] == 6
-    assert walk["fall_rate"] == 0.0  # 2 segments started, no fall
-    # turn_left: env 0 steps 3-5, env 1 step 3 (its falling step)
-    assert turn["vel_error"] == pytest.approx((0.4 + 0.5 + 0.6 + 2.0) / 4) and turn["steps"] == 4
-    assert turn["fall_rate"] == pytest.approx(1 / 2)
-    assert math.isnan(turn["episode_length_s"])
-    # all: 10 alive steps; env 0 lasts 6 steps, env 1 4 steps (the falling step included), dt 0.5 s
-    assert all_["steps"] == 10 and all_["fall_rate"] == pytest.approx(0.5)
-    assert all_["episode_length_s"] == pytest.approx((6 + 4) / 2 * 0.5)
-    assert all_["vel_error"] == pytest.approx((2.1 + 3.0 + 2.0) / 10)
-    assert all_["foot_slip"] == pytest.approx(0.1) and all_["prior"] == pytest.approx(0.8)
-    assert all_["action_rate"] == pytest.approx(1.0) and all_["yaw_error"] == pytest.approx(0.5)
-    assert not ev.walks_on_command(list(table.values()), horizon_s=3.0)
-
-
-def test_walks_on_command_gate():
-    row = {"scenario": "all", "vel_error": 0.2, "yaw_error": 0.2, "fall_rate": 0.01, "episode_length_s": 19.0}
-    assert ev.walks_on_command([row], 20.0)
-    assert not ev.walks_on_command([{**row, "episode_length_s": 17.9}], 20.0)
-    assert not ev.walks_on_command([{**row, "vel_error": 0.26}], 20.0)
+from warploco.rl import gate as g
 
 
 def test_schedule_segments_last_one_to_two_seconds():
-    scen, target = ev.goal_schedule(num_envs=20, horizon=500, dt=0.02, seed=4, num_targets=7)
+    scen, target, seg = ev.goal_schedule(num_envs=20, horizon=500, dt=0.02, seed=4, num_targets=7)
     again = ev.goal_schedule(num_envs=20, horizon=500, dt=0.02, seed=4, num_targets=7)
     np.testing.assert_array_equal(scen, again[0])
     assert set(scen[0]) == set(range(len(ev.SCENARIOS)))  # every scenario is someone's first
     for e in range(20):
-        change = np.flatnonzero(np.diff(scen[:, e]) != 0) + 1
+        change = np.flatnonzero(np.diff(seg[:, e]) != 0) + 1
+        assert np.array_equal(change, np.flatnonzero(np.diff(scen[:, e]) != 0) + 1)
         lengths = np.diff(np.concatenate([[0], change]))
         assert lengths.min() >= 50 and lengths.max() <= 100  # 1-2 s at 50 Hz
         seg_t = np.split(target[:, e], change)
         assert all(len(set(s)) == 1 for s in seg_t) and target.max() < 7
 
 
-def test_tiny_chain_train_checkpoint_eval_record(tmp_path, capsys):
+def test_build_schedule_commands():
+    targets = ev.reach_targets(8, seed=1)
+    s = ev.build_schedule(30, 300, 0.02, seed=1, targets=targets)
+    names = list(g.SCENARIOS)
+    from warploco.kernels.commands import default_hand_positions
+
+    rest = default_hand_positions().reshape(6)
+    for k, n in enumerate(names):
+        m = s.scenario == k
+        np.testing.assert_allclose(s.command[m][:, :3], np.tile(g.SCENARIOS[n][:3], (m.sum(), 1)), atol=1e-7)
+        hands = s.command[m][:, 3:]
+        if g.SCENARIOS[n][3]:
+            d = np.min(np.linalg.norm(hands[:, None] - targets.reshape(1, -1, 6), axis=-1), axis=1)
+            assert d.max() < 1e-6  # every reach goal is a row of the held-out set
+        else:
+            np.testing.assert_allclose(hands, np.tile(rest, (len(hands), 1)), atol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    from warploco.cli import main
+
+    run = tmp_path_factory.mktemp("evalrun") / "run"
+    main(["train", "--preset", "tiny", "--out", str(run), "--device", "cpu"])
+    ckpts = sorted(run.glob("model_*.pt"), key=lambda p: int(p.stem.split("_")[1]))
+    return ckpts[-1]
+
+
+def test_no_command_lag(tiny_run):
+    """The goal of step t is in the observation the policy acts on at step t (also the first step)."""
+    import torch
+
+    from warploco.kernels import observations as k_obs
+    from warploco.rl.checkpoint import load_checkpoint
+
+    seen = []
+
+    def spy(td):
+        seen.append(td["policy"][:, k_obs.POLICY_SLICES["command"]].clone())
+        return torch.zeros(td.batch_size[0], 19)
+
+    horizon_s = 0.6
+    r = ev.evaluate(tiny_run, num_envs=10, horizon_s=horizon_s, device="cpu", policy=spy)
+    cfg = load_checkpoint(tiny_run).env_cfg
+    T = int(round(horizon_s / cfg.policy_dt))
+    s = ev.build_schedule(10, T, cfg.policy_dt, r.seed, ev.reach_targets(64, r.seed))
+    sc = cfg.observations.command_scale
+    scale = np.array([sc[0], sc[1], sc[2]] + [sc[3]] * 6, np.float32)
+    got = torch.stack(seen).numpy()
+    np.testing.assert_allclose(got, s.command * scale, atol=1e-5)
+
+
+def test_eval_seed_equal_to_training_seed_is_refused(tiny_run, tmp_path):
+    from warploco.cli import main
+
+    out = tmp_path / "e.csv"
+    with pytest.raises(SystemExit) as exc:
+        main(["eval", "--checkpoint", str(tiny_run), "--seed", "0", "--device", "cpu", "--out", str(out)])
+    assert exc.value.code == 2
+    assert not out.exists() and not out.with_suffix(".json").exists()
+
+
+def test_tiny_chain_eval_record(tiny_run, tmp_path, capsys):
     from warploco.cli import main
     from warploco.export.rollout import load_rollout
 
-    run = tmp_path / "run"
-    main(["train", "--preset", "tiny", "--out", str(run), "--device", "cpu"])
-    ckpt = run / "model_3.pt"
-    assert ckpt.is_file() and (run / "train.csv").is_file()
     rollout = tmp_path / "rollout.npz"
-    main(
-        [
-            "eval",
-            "--checkpoint",
-            str(ckpt),
-            "--num-envs",
-            "9",
-            "--horizon-s",
-            "1.0",
-            "--device",
-            "cpu",
-            "--record",
-            str(rollout),
-            "--record-envs",
-            "2",
-        ]
-    )
-    out = capsys.readouterr().out
-    assert "walk_0.5" in out and "walks on command" in out
-    assert (run / "eval.csv").read_text().splitlines()[0].startswith("scenario,vel_error")
+    out = tmp_path / "eval.csv"
+    args = ["eval", "--checkpoint", str(tiny_run), "--num-envs", "10", "--horizon-s", "1.0", "--device", "cpu"]
+    main([*args, "--out", str(out), "--record", str(rollout), "--record-envs", "2"])
+    text = capsys.readouterr().out
+    assert "stand_reach" in text and "strict gate: FAIL" in text  # an untrained policy fails it
+    assert out.read_text().splitlines()[0].startswith("scenario,cmd_vx")
+    res = json.loads(out.with_suffix(".json").read_text())  # strict JSON (no NaN tokens)
+    assert res["engine"] == "warp" and res["seed"] == ev.eval_seed_for(0) and res["walks_on_command"] is False
+    assert any(m == "fall_ub95" for _, m in res["gate"]["failures"])
     r = load_rollout(rollout)
     assert r.qpos.shape == (50, 2, 26) and r.action.shape == (50, 2, 19)
+
+
+@pytest.mark.parametrize(
+    "extra, msg",
+    [
+        (["--record", "r.txt"], "npz"),
+        (["--record", "r.npz", "--record-envs", "20"], "record-envs"),
+        (["--engine", "bullet"], "engine"),
+    ],
+)
+def test_eval_bad_arguments(tiny_run, tmp_path, caplog, extra, msg):
+    from warploco.cli import main
+
+    extra = [str(tmp_path / x) if x.startswith("r.") else x for x in extra]
+    with pytest.raises(SystemExit) as exc:
+        main(["eval", "--checkpoint", str(tiny_run), "--num-envs", "4", "--device", "cpu", *extra])
+    assert exc.value.code == 2
+    assert msg in caplog.text
+    assert not list(tmp_path.iterdir())  # nothing written

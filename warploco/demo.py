@@ -111,8 +111,7 @@ def run(*, device: str | None, out: Path, seed: int = 0, cfg: DemoCfg | None = N
             r.checkpoint,
             num_envs=cfg.eval_envs,
             horizon_s=cfg.eval_horizon_s,
-            seed=seed,
-            device=device,
+            device=device,  # the eval seed: held out, derived from the training seed
             motions=lib_path,
             out_csv=out / f"eval_{name}.csv",
             record=out / "rollout.npz" if name == "init" else None,

@@ -280,6 +280,7 @@ class H1GoalEnv:
         self.episode_length_t = t(self.episode_length)
         self.errors_t = t(self.errors)
         self._action_in_t = t(self.action_in)
+        self._command_t = t(self.command)
 
     def _warm_up_and_reset(self) -> None:
         # One eager pass compiles every kernel (MuJoCo Warp builds some on first call); it must run
@@ -464,6 +465,10 @@ class H1GoalEnv:
             self.reset_lift,
         )
         self._end_effectors(self._ee_vel_scratch)
+        self._observations()
+
+    def _observations(self) -> None:
+        d = self.data
         k_obs.compute_observations(
             self.obs_params,
             d.qpos,
@@ -477,6 +482,24 @@ class H1GoalEnv:
             self.obs_policy,
             self.obs_critic,
         )
+
+    def set_command(self, command: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Set every env's goal and rebuild the observations with it, so that the next :meth:`step`'s
+        policy input already holds this goal (the evaluation schedule; no one-step command lag).
+
+        Args:
+            command: Shape (num_envs, 9): vx*, vy* [m/s] heading frame, yaw rate* [rad/s], left and
+                right hand targets [m] (pelvis-relative, heading frame); on this env's torch device.
+
+        Returns:
+            The observation views (``{"policy", "critic"}``), rebuilt.
+        """
+        if tuple(command.shape) != (self.num_envs, k_cmd.COMMAND_DIM):
+            raise ValueError(f"command: shape {tuple(command.shape)}, expected ({self.num_envs}, {k_cmd.COMMAND_DIM})")
+        self._command_t.copy_(command)
+        with wp.ScopedDevice(self.device):
+            self._observations()
+        return self.obs
 
     def capture(self) -> None:
         """Record :meth:`simulate` in a graph (CUDA graph on the GPU, Warp's CPU graph on the CPU)."""

@@ -1,177 +1,161 @@
-"""Evaluation of a policy on a fixed, seeded goal schedule: one metrics table (DESIGN.md: Evaluation).
+"""Evaluation of a policy on a fixed, seeded goal schedule, judged by the strict gate (DESIGN.md: Evaluation).
 
-Every env runs one episode of ``horizon`` policy steps (default: the config's episode length) from
-the env's own initial states, deterministic actions (the Gaussian's mean). Its goals follow a
-schedule of segments, each 1-2 s long (a whole number of policy steps, seeded), cycling through
-:data:`SCENARIOS`::
+Every env runs one episode of ``horizon`` policy steps from its own initial state, deterministic
+actions (the Gaussian's mean). Its goals follow a schedule of segments, each 1-2 s long (a whole
+number of policy steps, seeded), cycling through :data:`~warploco.rl.gate.SCENARIOS`::
 
+    stand                 standing still, default-pose hands
     walk_0.5 / walk_1.0   forward walking at 0.5 / 1.0 m/s
     backward              -0.4 m/s
     side_left / side_right  +-0.3 m/s lateral
     turn_left / turn_right  +-0.6 rad/s in place
-    walk_reach            0.5 m/s forward with hand targets from the env's reachable set
-    stand_reach           standing, hand targets from the reachable set
+    walk_reach            0.5 m/s forward with hand targets from the held-out reach set
+    stand_reach           standing, hand targets from the held-out reach set
 
-Outside the reaching scenarios the hand targets are the default pose's hand positions. The
-episode of an env ends at its first fall (or non-finite state) or at the horizon; only that first
-episode is measured.
+Outside the reaching scenarios the hand targets are the default pose's hand positions. The goal of
+step ``t`` is in the observation the policy acts on at step ``t`` (no one-step lag). The episode of
+an env ends at its first fall (or non-finite state) or at the horizon; only that first episode is
+measured. The metrics and the gate are :mod:`warploco.rl.gate`'s, the same for both engines:
 
-Metrics (:func:`compute_metrics`, from a per-step :class:`Trace`), per scenario and overall, over
-the alive steps of each env's first episode:
+    engine "warp"    the batched MuJoCo Warp env (:class:`~warploco.envs.h1_goal.H1GoalEnv`)
+    engine "mujoco"  plain C MuJoCo on the CPU (:mod:`warploco.rl.engine_mujoco`)
 
-    vel_error        mean |v_xy - v*_xy|, heading frame [m/s]
-    yaw_error        mean |yaw_rate - yaw*| [rad/s]
-    hand_error       mean over hands |p - p*|, pelvis-relative heading frame [m]
-    fall_rate        falls / env-segments of the scenario that were started (overall: falls / envs)
-    episode_length_s mean first-episode length [s] (overall row only)
-    foot_slip        mean horizontal speed of the feet in contact, over steps with a foot down [m/s]
-    action_rate      mean |a_t - a_{t-1}| (L2 over the 19 joints) per policy step [-]
-    prior            mean motion-prior score phi in [0, 1]
+**Held out from training.** The eval seed (schedule, initial states, reach targets) is derived from
+the training seed (:func:`eval_seed_for`) and an explicit seed equal to the training seed is refused.
+The reach targets are drawn from the documented reachable workspace (:func:`reach_targets`), not from
+the motion-library rows the policy trained on. Scenario commands outside the training command ranges
+are marked in the result (``outside_training``).
 """
 
 from __future__ import annotations
 
-import csv
 import dataclasses
+import json
 import logging
-import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import torch
+
+from warploco.rl.gate import (
+    GATE,
+    SCENARIOS,
+    TABLE_COLUMNS,
+    GateResult,
+    Trace,
+    check_gate,
+    compute_table,
+    format_table,
+)
 
 log = logging.getLogger(__name__)
 
-SCENARIOS: dict[str, tuple[float, float, float, bool]] = {
-    "walk_0.5": (0.5, 0.0, 0.0, False),
-    "walk_1.0": (1.0, 0.0, 0.0, False),
-    "backward": (-0.4, 0.0, 0.0, False),
-    "side_left": (0.0, 0.3, 0.0, False),
-    "side_right": (0.0, -0.3, 0.0, False),
-    "turn_left": (0.0, 0.0, 0.6, False),
-    "turn_right": (0.0, 0.0, -0.6, False),
-    "walk_reach": (0.5, 0.0, 0.0, True),
-    "stand_reach": (0.0, 0.0, 0.0, True),
-}
-"""Scenario -> (vx* [m/s], vy* [m/s], yaw* [rad/s], hand targets from the reachable set)."""
-METRICS = ("vel_error", "yaw_error", "hand_error", "fall_rate", "episode_length_s", "foot_slip", "action_rate", "prior")
-"""Columns of the metrics table (see the module docstring)."""
-WALKS_ON_COMMAND = {"vel_error": 0.25, "yaw_error": 0.3, "fall_rate": 0.05, "episode_fraction": 0.9}
-"""The RL issue's gate: velocity error < 0.25 m/s, yaw-rate error < 0.3 rad/s, falls < 5 %,
-mean episode length >= 90 % of the horizon (overall row)."""
+__all__ = [
+    "SCENARIOS",
+    "EVAL_SEED_OFFSET",
+    "REACH_MIN_DISTANCE",
+    "EvalResult",
+    "Schedule",
+    "build_schedule",
+    "check_eval_seed",
+    "eval_seed_for",
+    "evaluate",
+    "format_table",
+    "goal_schedule",
+    "reach_targets",
+    "write_table_csv",
+]
+
+EVAL_SEED_OFFSET = 1_000_003
+"""Eval seed = training seed + this (:func:`eval_seed_for`): never a training seed of this project's runs."""
+REACH_MIN_DISTANCE = 0.10
+"""Held-out reach targets move the hands at least this far from the default pose (mean over both
+hands) [m], twice the gate's 5 cm: a policy that leaves its hands at the default pose fails."""
+REACH_MAX_DISTANCE = 0.35
+"""... and at most this far [m] (the workspace's near part, where the H1 can reach while walking)."""
+REACH_JOINT_RADIUS = 0.8
+"""Reach workspace: each arm joint within its default angle +- this [rad] (clipped to the joint range)."""
+CURVE_THRESHOLDS = {"vel_error": 0.25, "yaw_error": 0.3, "fall_rate": 0.05, "episode_fraction": 0.9}
+"""Reference lines drawn on *training* curves (plot_runs / plot_fig2): the old pooled thresholds.
+Not a claim about tracking: "walks on command" is :func:`warploco.rl.gate.check_gate` in both engines."""
+
+
+def eval_seed_for(train_seed: int) -> int:
+    """The held-out eval seed of a policy trained with ``train_seed``."""
+    return int(train_seed) + EVAL_SEED_OFFSET
+
+
+def check_eval_seed(seed: int, train_seed: int | None, where: str) -> None:
+    """``ValueError`` when an eval seed equals the policy's training seed (its initial states and
+    goals would be the ones it trained on)."""
+    if train_seed is not None and int(seed) == int(train_seed):
+        raise ValueError(
+            f"{where}: eval seed {seed} equals the policy's training seed; leave --seed out "
+            f"(held-out default {eval_seed_for(train_seed)}) or pick another"
+        )
+
+
+def reach_targets(num: int, seed: int) -> np.ndarray:
+    """The held-out reach set: ``num`` (left, right) hand targets, pelvis-relative heading frame [m].
+
+    The documented reachable workspace: forward kinematics of the H1 standing upright at the default
+    leg and torso pose with each of the 8 arm joints uniform in default +- :data:`REACH_JOINT_RADIUS`
+    (clipped to its range), hands outside the torso box (+5 cm), above the pelvis and >= 10 cm apart
+    (:func:`warploco.kernels.commands.default_hand_targets`), keeping the pairs whose mean hand
+    displacement from the default pose is in [:data:`REACH_MIN_DISTANCE`, :data:`REACH_MAX_DISTANCE`].
+    Reachable by construction; deterministic for a seed; drawn with the eval seed, so disjoint in
+    practice from any training set (library rows or the default set of ``hand_target_seed``).
+
+    Returns:
+        Shape: (num, 2, 3) float32.
+    """
+    from warploco.kernels.commands import default_hand_positions, default_hand_targets
+
+    rest = default_hand_positions()
+    out: list[np.ndarray] = []
+    draw = max(4 * num, 64)
+    for attempt in range(8):
+        cand = default_hand_targets(draw, seed=seed + 7919 * attempt, joint_radius=REACH_JOINT_RADIUS)
+        d = np.linalg.norm(cand - rest[None], axis=-1).mean(axis=1)
+        out.extend(cand[(d >= REACH_MIN_DISTANCE) & (d <= REACH_MAX_DISTANCE)])
+        if len(out) >= num:
+            rng = np.random.default_rng(seed)
+            pick = rng.permutation(len(out))[:num]
+            return np.asarray(out, np.float32)[pick]
+    raise RuntimeError(f"reach_targets: only {len(out)} of {num} targets in the workspace band")
 
 
 @dataclass
-class Trace:
-    """Per-step arrays of an evaluation (T steps, E envs); the input of :func:`compute_metrics`."""
+class Schedule:
+    """The goals of an evaluation: per step and env."""
 
     dt: float
-    """Policy step [s]."""
     scenario: np.ndarray
-    """(T, E) int: index into :data:`SCENARIOS` of each env's goal at each step."""
-    vel_error: np.ndarray
-    """(T, E) [m/s]."""
-    yaw_error: np.ndarray
-    """(T, E) [rad/s]."""
-    hand_error: np.ndarray
-    """(T, E) [m]."""
-    foot_slip: np.ndarray
-    """(T, E) mean horizontal speed of the feet in contact [m/s]; NaN when no foot is down."""
-    action_rate: np.ndarray
-    """(T, E) |a_t - a_{t-1}| [-] (the first step against a zero action)."""
-    prior: np.ndarray
-    """(T, E) phi."""
-    fell: np.ndarray
-    """(T, E) bool: the episode ended at this step by a fall or a non-finite state."""
-
-
-def compute_metrics(trace: Trace, names: tuple[str, ...] = tuple(SCENARIOS)) -> list[dict]:
-    """The metrics table: one row per scenario that occurs, then ``"all"`` (see the module docstring)."""
-    T, E = trace.fell.shape
-    # alive[t, e]: step t belongs to env e's first episode (the falling step included)
-    fell_before = np.cumsum(trace.fell, axis=0) - trace.fell
-    alive = fell_before == 0
-    fell_any = trace.fell.any(axis=0)
-    length_steps = alive.sum(axis=0)
-    rows = []
-
-    def mean(x, mask):
-        m = mask & np.isfinite(x)
-        return float(x[m].mean()) if m.any() else math.nan
-
-    def row(name, mask, falls, starts, ep_len):
-        r = {"scenario": name}
-        for k in ("vel_error", "yaw_error", "hand_error", "foot_slip", "action_rate", "prior"):
-            r[k] = mean(getattr(trace, k), mask)
-        r["fall_rate"] = falls / starts if starts else math.nan
-        r["episode_length_s"] = ep_len
-        r["steps"] = int(mask.sum())
-        return r
-
-    seg_start = np.ones((T, E), bool)
-    seg_start[1:] = trace.scenario[1:] != trace.scenario[:-1]
-    for k, name in enumerate(names):
-        in_k = trace.scenario == k
-        if not in_k.any():
-            continue
-        starts = int((seg_start & in_k & alive).sum())
-        falls = int((trace.fell & in_k & alive).sum())  # first-episode falls only
-        rows.append(row(name, in_k & alive, falls, starts, math.nan))
-    rows.append(row("all", alive, int(fell_any.sum()), E, float(length_steps.mean()) * trace.dt))
-    return rows
-
-
-def walks_on_command(table: list[dict], horizon_s: float) -> bool:
-    """The RL issue's gate (:data:`WALKS_ON_COMMAND`) on the ``"all"`` row."""
-    a = next(r for r in table if r["scenario"] == "all")
-    g = WALKS_ON_COMMAND
-    return bool(
-        a["vel_error"] < g["vel_error"]
-        and a["yaw_error"] < g["yaw_error"]
-        and a["fall_rate"] < g["fall_rate"]
-        and a["episode_length_s"] >= g["episode_fraction"] * horizon_s
-    )
-
-
-def format_table(table: list[dict]) -> str:
-    """The table as aligned text."""
-    head = ["scenario", *METRICS, "steps"]
-    lines = ["  ".join(f"{h:>16}" if i else f"{h:<12}" for i, h in enumerate(head))]
-    for r in table:
-        cells = [f"{r['scenario']:<12}"] + [f"{r[m]:>16.4f}" for m in METRICS] + [f"{r['steps']:>16d}"]
-        lines.append("  ".join(cells))
-    return "\n".join(lines)
-
-
-def write_table_csv(table: list[dict], path: Path) -> Path:
-    """The table as CSV (atomic)."""
-    from warploco.atomic import atomic_path
-
-    path = Path(path)
-    with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=["scenario", *METRICS, "steps"])
-        w.writeheader()
-        w.writerows(table)
-    return path
+    """(T, E) int index into ``names``."""
+    segment: np.ndarray
+    """(T, E) int segment counter."""
+    command: np.ndarray
+    """(T, E, 9) float32: vx*, vy*, yaw*, left hand xyz, right hand xyz."""
+    names: tuple[str, ...] = field(default_factory=lambda: tuple(SCENARIOS))
 
 
 def goal_schedule(
     num_envs: int, horizon: int, dt: float, seed: int, num_targets: int = 1
-) -> tuple[np.ndarray, np.ndarray]:
-    """The seeded schedule: ``(scenario, target)``, each (horizon, num_envs) int.
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The seeded schedule: ``(scenario, target, segment)``, each (horizon, num_envs) int.
 
-    Segments last 1-2 s (whole policy steps); env ``e`` starts with scenario ``e % len(SCENARIOS)``
-    and cycles through all of them in its own seeded order. ``target`` is the row of the reachable
-    set used by the segment (one draw per segment, among ``num_targets`` rows).
+    Segments last 1-2 s (whole policy steps, the training goals' rule); env ``e`` starts with
+    scenario ``e % len(SCENARIOS)`` and cycles through all of them in its own seeded order.
+    ``target`` is the row of the reach set used by the segment (one draw per segment).
     """
+    from warploco.kernels.commands import interval_step_range
+
     rng = np.random.default_rng(seed)
     k = len(SCENARIOS)
-    from warploco.kernels.commands import interval_step_range  # the training goals' rule
-
     lo, hi = interval_step_range((1.0, 2.0), dt)
     scen = np.empty((horizon, num_envs), np.int64)
     target = np.empty((horizon, num_envs), np.int64)
+    segment = np.empty((horizon, num_envs), np.int64)
     for e in range(num_envs):
         perm = rng.permutation(k)
         order = np.roll(perm, -int(np.flatnonzero(perm == e % k)[0]))
@@ -180,97 +164,133 @@ def goal_schedule(
             n = int(rng.integers(lo, hi + 1))
             scen[t : t + n, e] = order[j % k]
             target[t : t + n, e] = rng.integers(0, num_targets)
+            segment[t : t + n, e] = j
             t, j = t + n, j + 1
-    return scen, target
+    return scen, target, segment
+
+
+def build_schedule(num_envs: int, horizon: int, dt: float, seed: int, targets: np.ndarray) -> Schedule:
+    """The goals of every step: scenario velocities, reach targets (``targets``, (K, 2, 3)) in the
+    reaching scenarios and the default pose's hands elsewhere."""
+    from warploco.kernels.commands import default_hand_positions
+
+    targets = np.asarray(targets, np.float32).reshape(-1, 6)
+    scen, tidx, seg = goal_schedule(num_envs, horizon, dt, seed, len(targets))
+    names = tuple(SCENARIOS)
+    vel = np.array([SCENARIOS[n][:3] for n in names], np.float32)
+    reach = np.array([SCENARIOS[n][3] for n in names])
+    rest = default_hand_positions().reshape(6).astype(np.float32)
+    command = np.empty((horizon, num_envs, 9), np.float32)
+    command[..., :3] = vel[scen]
+    command[..., 3:] = np.where(reach[scen][..., None], targets[tidx], rest)
+    return Schedule(dt=dt, scenario=scen, segment=seg, command=command, names=names)
+
+
+def outside_training(cmd_cfg) -> list[str]:
+    """Scenarios whose commanded velocities lie outside the training command ranges (``CommandCfg``)."""
+    out = []
+    for name, (vx, vy, yaw, _) in SCENARIOS.items():
+        for v, (lo, hi), what in (
+            (vx, cmd_cfg.lin_vel_x, "vx"),
+            (vy, cmd_cfg.lin_vel_y, "vy"),
+            (yaw, cmd_cfg.yaw_rate, "yaw"),
+        ):
+            if not lo - 1e-9 <= v <= hi + 1e-9:
+                out.append(f"{name}: {what}*={v:g} outside training range [{lo:g}, {hi:g}]")
+    return out
 
 
 @dataclass
 class EvalResult:
     table: list[dict]
+    gate: GateResult
     horizon_s: float
-    walks_on_command: bool
+    engine: str
+    seed: int
+    train_seed: int | None
+    num_envs: int
+    outside_training: list[str]
+    reach_set: dict
+    policy: str
     csv_path: Path | None = None
+    json_path: Path | None = None
     rollout_path: Path | None = None
 
+    @property
+    def walks_on_command(self) -> bool:
+        """The strict gate in this engine (a claim needs it in both)."""
+        return self.gate.passed
 
-def evaluate(
-    checkpoint: Path,
-    *,
-    num_envs: int = 256,
-    horizon_s: float | None = None,
-    seed: int = 0,
-    device: str = "cpu",
-    motions: Path | None = None,
-    out_csv: Path | None = None,
-    record: Path | None = None,
-    record_envs: int = 4,
-    policy=None,
-) -> EvalResult:
-    """Run the evaluation schedule with a checkpoint's actor; print nothing, return the table.
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["walks_on_command"] = self.walks_on_command
+        d["gate_summary"] = self.gate.summary()
+        d["gate_thresholds"] = dataclasses.asdict(GATE)
+        return {k: str(v) if isinstance(v, Path) else v for k, v in d.items()}
 
-    Args:
-        checkpoint: A training checkpoint (``warploco train``).
-        num_envs: Envs (each runs the schedule from its own starting scenario).
-        horizon_s: Episode horizon [s] (default: the checkpoint's episode length).
-        seed: Seed of the schedule, the hand targets and the env's initial states.
-        device: ``cpu`` / ``cuda:N``.
-        motions: Motion library (needed when the checkpoint's prior reads one; gives the hand targets).
-        out_csv: Write the table here.
-        record: Write a rollout (``warploco.export.rollout``) of the first ``record_envs`` envs here.
-        policy: Use this callable obs-TensorDict -> actions instead of the checkpoint's actor (tests).
-    """
-    from tensordict import TensorDict
 
-    from warploco.envs.h1_goal import H1GoalEnv, wp
-    from warploco.imitation.motion_lib import MotionLibrary
-    from warploco.kernels.commands import default_hand_positions
-    from warploco.rl.checkpoint import build_actor, load_checkpoint
+def result_dict(r: EvalResult) -> dict:
+    return r.to_dict()
 
-    ckpt = load_checkpoint(checkpoint, device="cpu")
-    cfg = ckpt.env_cfg
-    if cfg.prior.reference == "library" and motions is None:
-        raise ValueError(f"{checkpoint}: its prior reads a motion library; pass --motions lib.npz")
-    lib = MotionLibrary.load(motions) if motions is not None else None
-    cfg.seed = seed
-    cfg.commands.resample_interval = (1.0e6, 1.0e6)  # the schedule sets the goals
-    horizon_s = horizon_s or cfg.terminations.episode_length_s
-    cfg.terminations.episode_length_s = horizon_s + 1.0  # no time-out inside the horizon
-    env = H1GoalEnv(cfg, num_envs=num_envs, device=device, motion_lib=lib)
-    dt = cfg.policy_dt
-    horizon = int(round(horizon_s / dt))
-    actor = policy or build_actor(ckpt, device=str(env.torch_device))
-    targets = env.hand_targets.numpy()
-    sched, target_idx = goal_schedule(num_envs, horizon, dt, seed, len(targets))
-    names = list(SCENARIOS)
-    goals = torch.tensor([SCENARIOS[n][:3] for n in names], dtype=torch.float32, device=env.torch_device)
-    reach = torch.tensor([SCENARIOS[n][3] for n in names], device=env.torch_device)
-    rest = default_hand_positions(env.mj_model).reshape(6).astype(np.float32)
-    pick = torch.as_tensor(targets.reshape(-1, 6)[target_idx], device=env.torch_device)
-    rest_t = torch.as_tensor(rest, device=env.torch_device)
-    sched_t = torch.as_tensor(sched, device=env.torch_device)
-    command = wp.to_torch(env.command)
+
+def write_table_csv(table: list[dict], path: Path) -> Path:
+    """The table as CSV (atomic); empty cells where a metric does not apply."""
+    import csv
+
+    from warploco.atomic import atomic_path
+
+    path = Path(path)
+    cols = [c for c, _ in TABLE_COLUMNS] + ["ss_steps", "falls", "trial_unit", "reach_frac", "cross_lin", "cross_yaw"]
+    cols += ["failed"]
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=cols, extrasaction="ignore")
+        w.writeheader()
+        for r in table:
+            w.writerow({**r, "failed": ";".join(r.get("failed", []))})
+    return path
+
+
+def write_result_json(r: EvalResult, path: Path) -> Path:
+    """The whole result as strict JSON (no NaN), atomic."""
+    from warploco.atomic import write_text_atomic
+
+    path = Path(path)
+    write_text_atomic(path, json.dumps(r.to_dict(), indent=2, allow_nan=False) + "\n")
+    return path
+
+
+def _warp_trace(env, act, schedule: Schedule, record=None, record_envs: int = 4) -> tuple[Trace, dict | None]:
+    """Run a schedule in the MuJoCo Warp env with ``act`` (obs dict of torch tensors -> actions)."""
+    import torch
+
+    from warploco.envs.h1_goal import wp
+
+    T, E = schedule.scenario.shape
+    dev = env.torch_device
+    command_all = torch.as_tensor(schedule.command, device=dev)
     contact, ee_vel = wp.to_torch(env.foot_contact), wp.to_torch(env.ee_vel_w)
     prior, action = wp.to_torch(env.prior_phi), wp.to_torch(env.action)
-    keys = ("vel_error", "yaw_error", "hand_error", "foot_slip", "action_rate", "prior", "fell")
-    buf = {k: torch.zeros((horizon, num_envs), device=env.torch_device) for k in keys}
-    rec = {k: [] for k in ("qpos", "qvel", "command", "action", "done")}
+    lin_h, yaw_rate, ee_h = wp.to_torch(env.base_lin_vel_h), wp.to_torch(env.yaw_rate), wp.to_torch(env.ee_pos_h)
+    buf = {
+        "base_vel": torch.zeros((T, E, 3), device=dev),
+        "hand_pos": torch.zeros((T, E, 6), device=dev),
+        **{k: torch.zeros((T, E), device=dev) for k in ("foot_slip", "action_rate", "prior", "fell")},
+    }
+    rec = {k: [] for k in ("qpos", "qvel", "command", "action", "done")} if record is not None else None
+    n = min(record_envs, E)
     prev = torch.zeros_like(action)
-    obs = env.obs
     with torch.inference_mode():
-        for t in range(horizon):
-            k = sched_t[t]
-            command[:, :3] = goals[k]
-            command[:, 3:] = torch.where(reach[k][:, None], pick[t], rest_t)
-            td = TensorDict({"policy": obs["policy"], "critic": obs["critic"]}, batch_size=[num_envs])
-            a = actor(td)
-            if record is not None:  # frame t: the state the action of step t acts on
-                n = min(record_envs, num_envs)
+        for t in range(T):
+            obs = env.set_command(command_all[t])  # the goal of step t is in the observation it acts on
+            a = act(obs)
+            if rec is not None:  # frame t: the state the action of step t acts on
                 rec["qpos"].append(env.qpos[:n].cpu().numpy().copy())
                 rec["qvel"].append(env.qvel[:n].cpu().numpy().copy())
-                rec["command"].append(command[:n].cpu().numpy().copy())
-            obs, _, terminated, _ = env.step(a)
-            err = env.errors_t
-            buf["vel_error"][t], buf["yaw_error"][t], buf["hand_error"][t] = err[:, 0], err[:, 1], err[:, 2]
+                rec["command"].append(command_all[t, :n].cpu().numpy().copy())
+            _, _, terminated, _ = env.step(a)
+            buf["base_vel"][t, :, :2] = lin_h[:, :2]
+            buf["base_vel"][t, :, 2] = yaw_rate
+            buf["hand_pos"][t] = ee_h[:, :2].reshape(E, 6)
             c = contact.float()
             speed = torch.linalg.norm(ee_vel[:, 2:4, :2], dim=-1)
             buf["foot_slip"][t] = (c * speed).sum(1) / c.sum(1)  # NaN with no foot down
@@ -278,32 +298,188 @@ def evaluate(
             prev.copy_(action)
             buf["prior"][t] = prior
             buf["fell"][t] = terminated.float()
-            if record is not None:  # the processed action of step t, and whether the episode ended there
+            if rec is not None:
                 rec["action"].append(action[:n].cpu().numpy().copy())
                 rec["done"].append(env.reset_t[:n].cpu().numpy().copy())
     host = {k: v.cpu().numpy() for k, v in buf.items()}
-    trace = Trace(dt=dt, scenario=sched, fell=host.pop("fell") > 0.5, **host)
-    table = compute_metrics(trace, tuple(names))
-    result = EvalResult(table=table, horizon_s=horizon_s, walks_on_command=walks_on_command(table, horizon_s))
+    trace = Trace(
+        dt=schedule.dt,
+        scenario=schedule.scenario,
+        segment=schedule.segment,
+        command=schedule.command,
+        names=schedule.names,
+        fell=host.pop("fell") > 0.5,
+        **host,
+    )
+    return trace, rec
+
+
+@dataclass
+class _Loaded:
+    """A policy to evaluate: its env config, training seed and how to run it in each engine."""
+
+    label: str
+    env_cfg: object
+    train_seed: int | None
+    torch_actor: object
+    """device -> callable(TensorDict) -> actions (warp engine)."""
+    deployed: object
+    """() -> DeployedPolicy (mujoco engine)."""
+
+
+def _load_policy(checkpoint: Path | None, policy_file: Path | None) -> _Loaded:
+    """A checkpoint, or an exported ONNX + sidecar (what users deploy), behind one interface."""
+    if (checkpoint is None) == (policy_file is None):
+        raise ValueError("evaluate: give exactly one of --checkpoint or --policy (an exported .onnx with its sidecar)")
+    if checkpoint is not None:
+        from warploco.rl.checkpoint import build_actor, load_checkpoint
+
+        ckpt = load_checkpoint(checkpoint, device="cpu")
+        cfg = ckpt.env_cfg
+
+        def deployed():
+            from warploco.export.deployed import DeployedPolicy
+
+            return DeployedPolicy.from_checkpoint(checkpoint)
+
+        return _Loaded(str(checkpoint), cfg, int(cfg.seed), lambda dev: build_actor(ckpt, device=dev), deployed)
+    from warploco.export.deployed import DeployedPolicy
+
+    pol = DeployedPolicy.from_onnx(policy_file)
+    cfg = pol.env_cfg()
+    return _Loaded(str(policy_file), cfg, pol.train_seed, lambda dev: pol.torch_callable(dev), lambda: pol)
+
+
+def evaluate(
+    checkpoint: Path | None = None,
+    *,
+    policy_file: Path | None = None,
+    engine: str = "warp",
+    num_envs: int = 256,
+    horizon_s: float | None = None,
+    seed: int | None = None,
+    device: str = "cpu",
+    motions: Path | None = None,
+    out_csv: Path | None = None,
+    out_json: Path | None = None,
+    record: Path | None = None,
+    record_envs: int = 4,
+    num_reach_targets: int = 64,
+    policy=None,
+) -> EvalResult:
+    """Run the evaluation schedule; print nothing, return the table and the gate.
+
+    Args:
+        checkpoint: A training checkpoint (``warploco train``), or
+        policy_file: an exported ``policy.onnx`` with its sidecar ``policy.json`` beside it.
+        engine: ``warp`` (MuJoCo Warp env on ``device``) or ``mujoco`` (C MuJoCo, CPU).
+        num_envs: Envs (each runs the schedule from its own starting scenario).
+        horizon_s: Episode horizon [s] (default: the training episode length).
+        seed: Eval seed (schedule, initial states, reach targets); default :func:`eval_seed_for` of the
+            training seed; equal to the training seed -> ``ValueError``.
+        device: ``cpu`` / ``cuda:N`` (warp engine).
+        motions: Motion library (needed when the policy's prior reads one; warp engine).
+        out_csv, out_json: Write the table (CSV) / the whole result (strict JSON) here.
+        record: Write a rollout (``warploco.export.rollout``) of the first ``record_envs`` envs (warp engine).
+        num_reach_targets: Size of the held-out reach set.
+        policy: Callable obs-dict -> actions replacing the loaded one (tests; warp engine).
+    """
+    if engine not in ("warp", "mujoco"):
+        raise ValueError(f"--engine must be 'warp' or 'mujoco', got {engine!r}")
+    if num_envs < 1:
+        raise ValueError(f"--num-envs must be >= 1, got {num_envs}")
+    loaded = _load_policy(checkpoint, policy_file)
+    cfg, train_seed, where = loaded.env_cfg, loaded.train_seed, loaded.label
+    if seed is None:
+        seed = eval_seed_for(train_seed if train_seed is not None else 0)
+    check_eval_seed(seed, train_seed, where)
+    if record is not None and engine != "warp":
+        raise ValueError("--record: only the warp engine records rollouts")
+    horizon_s = horizon_s or cfg.terminations.episode_length_s
+    if not horizon_s > 0:
+        raise ValueError(f"--horizon-s must be > 0, got {horizon_s}")
+    dt = cfg.policy_dt
+    horizon = int(round(horizon_s / dt))
+    targets = reach_targets(num_reach_targets, seed)
+    schedule = build_schedule(num_envs, horizon, dt, seed, targets)
+    outside = outside_training(cfg.commands)
+    rollout_path = None
+    if engine == "warp":
+        trace, rec = _run_warp(loaded, cfg, schedule, seed, device, motions, record, record_envs, policy)
+        if record is not None:
+            from warploco.export.rollout import write_rollout
+
+            arr = {k: np.stack(v) for k, v in rec.items()}
+            rollout_path = write_rollout(
+                record,
+                qpos=arr["qpos"],
+                qvel=arr["qvel"],
+                command=arr["command"],
+                action=arr["action"],
+                done=arr["done"].astype(bool),
+                env_ids=np.arange(arr["qpos"].shape[1]),
+                fps=1.0 / dt,
+            )
+    else:
+        from warploco.rl import engine_mujoco
+
+        arrays = engine_mujoco.rollout(loaded.deployed(), schedule.command, dt_policy=dt, seed=seed)
+        trace = Trace(
+            dt=dt,
+            scenario=schedule.scenario,
+            segment=schedule.segment,
+            command=schedule.command,
+            names=schedule.names,
+            **arrays,
+        )
+    table = compute_table(trace)
+    result = EvalResult(
+        table=table,
+        gate=check_gate(table),
+        horizon_s=horizon_s,
+        engine=engine,
+        seed=int(seed),
+        train_seed=train_seed,
+        num_envs=num_envs,
+        outside_training=outside,
+        reach_set={
+            "num": int(len(targets)),
+            "seed": int(seed),
+            "min_distance_m": REACH_MIN_DISTANCE,
+            "max_distance_m": REACH_MAX_DISTANCE,
+            "joint_radius_rad": REACH_JOINT_RADIUS,
+        },
+        policy=where,
+        rollout_path=rollout_path,
+    )
     if out_csv is not None:
         result.csv_path = write_table_csv(table, out_csv)
-    if record is not None:
-        from warploco.export.rollout import write_rollout
-
-        arr = {k: np.stack(v) for k, v in rec.items()}
-        result.rollout_path = write_rollout(
-            record,
-            qpos=arr["qpos"],
-            qvel=arr["qvel"],
-            command=arr["command"],
-            action=arr["action"],
-            done=arr["done"].astype(bool),
-            env_ids=np.arange(arr["qpos"].shape[1]),
-            fps=1.0 / dt,
-        )
+    if out_json is not None:
+        result.json_path = out_json
+        write_result_json(result, out_json)
     return result
 
 
-def result_dict(r: EvalResult) -> dict:
-    d = dataclasses.asdict(r)
-    return {k: str(v) if isinstance(v, Path) else v for k, v in d.items()}
+def _run_warp(loaded: _Loaded, cfg, schedule, seed, device, motions, record, record_envs, policy):
+    from warploco.envs.h1_goal import H1GoalEnv
+    from warploco.imitation.motion_lib import MotionLibrary
+
+    if cfg.prior.reference == "library" and motions is None:
+        raise ValueError(f"{loaded.label}: its prior reads a motion library; pass --motions lib.npz")
+    lib = MotionLibrary.load(motions) if motions is not None else None
+    cfg.seed = int(seed)
+    cfg.commands.resample_interval = (1.0e6, 1.0e6)  # the schedule sets the goals
+    T = schedule.scenario.shape[0]
+    cfg.terminations.episode_length_s = T * schedule.dt + 1.0  # no time-out inside the horizon
+    E = schedule.scenario.shape[1]
+    env = H1GoalEnv(cfg, num_envs=E, device=device, motion_lib=lib)
+    if policy is None:
+        policy = loaded.torch_actor(str(env.torch_device))
+
+    def act(obs):
+        from tensordict import TensorDict
+
+        td = TensorDict({"policy": obs["policy"], "critic": obs["critic"]}, batch_size=[E])
+        return policy(td)
+
+    return _warp_trace(env, act, schedule, record, record_envs)
