@@ -161,3 +161,58 @@ def test_summary_and_table():
     assert lines[-2].split() == ["ALL", "400", "0.0250", "0.0600", "0.1750", "0.4000", "0", "0.0e+00", "0.0175",
                                  "0.0000", "0.0000"]  # fmt: skip
     assert lines[-1] == "skipped x.npz: bad"
+
+
+def test_joint_jerk_at_the_output_rate_and_resampled(rng):
+    """A cubic a t^3 has jerk 6a at any rate (30 Hz from 60 Hz lands on the same samples); a linear
+    ramp has none; noise on a smooth path is what a jerk term must remove (the noisy baseline fails a
+    bound that its smoothed copy meets)."""
+    t = np.arange(121) / 60.0
+    q = np.stack([0.5 * t**3, 2.0 * t], axis=-1)
+    assert quality.joint_jerk(q, 60.0) == pytest.approx(0.5 * 6.0 * 0.5, rel=1e-9)  # mean over the 2 joints
+    assert quality.joint_jerk(q, 60.0, rate=30.0) == pytest.approx(1.5, rel=1e-9)
+    assert quality.joint_jerk(q[:, 1:], 60.0) == pytest.approx(0.0, abs=1e-6)
+    assert quality.joint_jerk(q[:3], 60.0) == 0.0
+    noisy = np.sin(t)[:, None] + rng.normal(scale=0.01, size=(t.size, 1))
+    bound = 50.0
+    assert quality.joint_jerk(noisy, 60.0, rate=30.0) > bound
+    assert quality.joint_jerk(retarget.smooth(noisy, 3.0), 60.0, rate=30.0) < bound
+    with pytest.raises(ValueError, match="q"):
+        quality.joint_jerk(np.zeros(5), 60.0)
+
+
+def test_near_floor_skate_counts_the_robots_low_feet():
+    """Near-floor frames are the robot's own (no source stance): a foot sliding on the floor at 0.8 m/s
+    counts whole (share > 0.5 m/s = 1, > 1 m/s = 0), a foot swinging fast 10 cm up does not, a planted
+    foot adds zeros."""
+    n = 51
+    t = np.arange(n) / FPS
+    slide = np.stack([0.8 * t, np.zeros(n), np.full(n, GROUND + 0.01)], -1)
+    swing = np.stack([3.0 * t, np.zeros(n), np.full(n, GROUND + 0.1)], -1)
+    planted = np.tile([0.0, 0.3, GROUND], (n, 1))
+    m = quality.near_floor_skate(np.stack([slide, swing], 1), FPS)
+    assert m["skate_floor_mean"] == pytest.approx(0.8) and m["skate_share_0p5"] == 1.0 and m["skate_share_1p0"] == 0.0
+    m = quality.near_floor_skate(np.stack([slide, swing, planted], 1), FPS)
+    assert m["skate_floor_mean"] == pytest.approx(0.4) and m["skate_share_0p5"] == pytest.approx(0.5)
+    assert m["skate_floor_median"] == pytest.approx(0.4)
+    assert quality.near_floor_skate(swing[:, None], FPS)["skate_floor_mean"] == 0.0
+    with pytest.raises(ValueError, match="foot_pos"):
+        quality.near_floor_skate(np.zeros((1, 1, 3)), FPS)
+
+
+def test_stance_hysteresis_keeps_a_fast_contact_whole():
+    """A planted ball whose speed blips to 0.3 m/s for two frames mid-stance (fast footwork, capture
+    noise) stays one contact with hysteresis; the plain thresholds (the baseline) split it in two. A
+    foot that is low but always moving at 0.3 m/s never starts a contact."""
+    n = 60
+    x = np.zeros(n)
+    x[30:] = 0.3 * 2 / FPS  # the ball jumps 1.2 cm over frames 29-30 (0.3 m/s central differences)
+    ball = np.stack([x, np.zeros(n), np.zeros(n)], -1)[:, None]
+    plain = quality.stance_mask(ball, FPS, hold_height=0.0, hold_speed=0.0)
+    assert len(quality._runs(plain[:, 0])) == 2
+    hyst = quality.stance_mask(ball, FPS)
+    assert len(quality._runs(hyst[:, 0])) == 1 and hyst.all()
+    creep = np.stack([0.3 * np.arange(n) / FPS, np.zeros(n), np.zeros(n)], -1)[:, None]
+    assert not quality.stance_mask(creep, FPS).any()
+    np.testing.assert_array_equal(quality.hysteresis(np.array([[0], [1], [0], [0]]), np.array([[1], [1], [1], [0]])),
+                                  [[1], [1], [1], [0]])  # fmt: skip

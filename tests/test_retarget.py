@@ -225,3 +225,60 @@ def test_real_clips_meet_the_issue_8_gates(cpu):
         assert c["limit_violations"] == 0 and c["penetration"] <= 0.01, c["name"]
         assert c["foot_skate"] <= 1.5 * c["source_foot_skate"] + 0.01, c["name"]
         assert c["root_path_err"] <= 0.05 and c["heading_err"] <= 5.0, c["name"]
+        # issue 21: the public H1 retarget's near-floor skate (mean 0.47 m/s, 13.4 % of near-floor foot
+        # frames faster than 1 m/s) on every clip, and every clip under 2 cm
+        assert c["kp_err_mean"] < 0.02, c["name"]
+        assert c["skate_floor_mean"] <= 0.47 and c["skate_share_1p0"] <= 0.134, c["name"]
+
+
+def test_polish_pass_lowers_the_joint_jerk(cpu):
+    """The jerk term (smoothing + IK pulled toward the smooth path) on the committed CMU walk: joint
+    jerk at 30 Hz under the public H1 retarget's 346 rad/s^3, key points still < 2 cm. The baseline
+    (no temporal smoothing at all: frames solved independently) fails that bound."""
+    import dataclasses
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "assets" / "motions" / "cmu" / "cmu_02_01_walk.bvh"
+    res = retarget.retarget_files([path], device=cpu, strict=True)
+    raw = dataclasses.replace(retarget.RetargetConfig(), smooth_sigma=0.0, polish_passes=0)
+    base = retarget.retarget_files([path], device=cpu, strict=True, config=raw)
+    c, b = res.report["clips"][0], base.report["clips"][0]
+    print(f"\njerk at 30 Hz: {c['jerk_30hz']:.0f} rad/s^3 (no smoothing: {b['jerk_30hz']:.0f})")
+    assert c["jerk_30hz"] <= 346.0 < b["jerk_30hz"]
+    assert c["kp_err_mean"] < 0.02 and c["limit_violations"] == 0
+
+
+def test_trunk_lean_goes_to_the_pelvis_not_its_twist():
+    """The pelvis takes the swing of the chest (pitch / roll of its up axis) but not the twist about it
+    (left to the torso yaw joint); share 0 keeps the human pelvis."""
+    pelvis = rot.axis_angle_to_quat(np.array([[0.0, 0.3, 0.0]]))  # SMPL frame: y up, a 0.3 rad turn
+    pitch = rot.axis_angle_to_quat(np.array([[np.pi / 4, 0.0, 0.0]]))  # 45 deg forward about SMPL x
+    twist = rot.axis_angle_to_quat(np.array([[0.0, 0.5, 0.0]]))
+    chest = rot.quat_mul(pelvis, rot.quat_mul(pitch, twist))
+    got = retarget.trunk_pelvis_rotation(pelvis, chest)
+    want = rot.quat_mul(pelvis, pitch)
+    assert abs(float(np.sum(got * want))) == pytest.approx(1.0, abs=1e-9)
+    np.testing.assert_allclose(retarget.trunk_pelvis_rotation(pelvis, chest, 0.0), pelvis, atol=1e-12)
+
+
+def test_stooped_walk_meets_the_2cm_gate(tmp_path, cpu):
+    """A synthetic walk with the trunk pitched 45 deg (the H1 has no torso pitch joint): the lean goes to
+    the pelvis and the hips, and the mean key-point error stays < 2 cm with no limit violation and no
+    penetration > 1 cm. The baseline row (trunk_to_pelvis=0: the pelvis follows the human pelvis, the
+    shoulders are out of reach) is several times worse."""
+    import dataclasses
+    import math
+
+    spec = synthetic.ClipSpec("stooped_walk", 3.0, speed=0.8, trunk_pitch=math.pi / 4)
+    poses, trans = synthetic.synthesize(spec, seed=0)
+    path = synthetic.write_clip(tmp_path / "Synthetic" / "stooped_walk_poses.npz", poses, trans)
+    res = retarget.retarget_files([path], amass_root=tmp_path, device=cpu, strict=True)
+    upright = dataclasses.replace(retarget.RetargetConfig(), trunk_to_pelvis=0.0)
+    base = retarget.retarget_files([path], amass_root=tmp_path, device=cpu, strict=True, config=upright)
+    c, b = res.report["clips"][0], base.report["clips"][0]
+    print(f"\nstooped walk: kp err {100 * c['kp_err_mean']:.2f} cm (baseline {100 * b['kp_err_mean']:.2f} cm)")
+    assert c["kp_err_mean"] < 0.02 and c["limit_violations"] == 0 and c["penetration"] <= 0.01
+    assert b["kp_err_mean"] > 3.0 * c["kp_err_mean"]
+    # the pelvis pitches forward with the trunk: the robot's pelvis up axis leans ~45 deg on average
+    up = rot.quat_rotate(res.library.root_quat, np.array([0.0, 0.0, 1.0]))
+    assert 35.0 < np.degrees(np.arccos(np.clip(up[:, 2], -1, 1))).mean() < 55.0

@@ -35,6 +35,7 @@ import logging
 import math
 import time
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
@@ -160,6 +161,8 @@ class RetargetConfig:
     """Share of the stance feet's horizontal lock correction applied to the whole body (the vertical one always is)."""
     max_batch_frames: int = 262_144
     """Frames solved together (memory bound: about 2 kB per frame)."""
+    cpu_threads: int = 0
+    """On the CPU, batches solved side by side in threads (0: one per core; :func:`cpu_threads`)."""
 
 
 @dataclass
@@ -580,11 +583,17 @@ def retarget_motions(
             log.warning("skipping %s: %s", motion.source, exc)
             report["skipped"].append({"source": motion.source, "error": str(exc)})
     results, ik_s = [], 0.0
-    batches = _batches(prepared, config.max_batch_frames)
-    for batch in tqdm(batches, desc="retarget", unit="batch", disable=len(batches) < 2 or not progress):
-        out, dt = _retarget_batch(batch, model, geoms, config)
-        ik_s += dt
-        results += list(zip(batch, out, strict=True))
+    threads = cpu_threads(config, device, len(prepared))
+    limit = config.max_batch_frames
+    if threads > 1:  # one batch per core: Warp's CPU kernels run on the calling thread, without the GIL
+        limit = min(limit, -(-sum(c.motion.num_frames for c in prepared) // threads))
+    batches = _batches(prepared, limit)
+    with ThreadPoolExecutor(max_workers=max(threads, 1)) as pool:
+        outs = pool.map(lambda b: _retarget_batch(b, model, geoms, config), batches)
+        for batch, (out, dt) in tqdm(zip(batches, outs, strict=True), total=len(batches), desc="retarget",
+                                     unit="batch", disable=len(batches) < 2 or not progress):  # fmt: skip
+            ik_s += dt
+            results += list(zip(batch, out, strict=True))
     kept = []
     for clip, (rp, rq, q, m) in results:
         if m is None:
@@ -621,6 +630,17 @@ def retarget_motions(
     frames = sum(c["frames"] for c in report["clips"])
     report["timing"] = {"frames": frames, "ik_s": ik_s, "total_s": total, "frames_per_s": frames / max(total, 1e-9)}
     return RetargetResult(library=library, report=report)
+
+
+def cpu_threads(config: RetargetConfig, device: str, nclips: int) -> int:
+    """Threads that solve batches side by side: 1 on a GPU (one batch fills it), else
+    ``config.cpu_threads`` (0: one per CPU core the process may use), at most one per clip."""
+    import os
+
+    if not str(device).startswith("cpu"):
+        return 1
+    n = config.cpu_threads or len(os.sched_getaffinity(0))
+    return max(1, min(n, nclips))
 
 
 def _batches(clips: list[_Clip], max_frames: int) -> list[list[_Clip]]:
@@ -782,7 +802,9 @@ def parts_dir(out: str | Path) -> Path:
 def _settings_key(config: RetargetConfig, fps: float, body_model, rig) -> str:
     import dataclasses
 
-    d = {k: v for k, v in dataclasses.asdict(config).items() if k not in ("keypoints", "max_batch_frames")}
+    d = {
+        k: v for k, v in dataclasses.asdict(config).items() if k not in ("keypoints", "max_batch_frames", "cpu_threads")
+    }
     return repr(sorted(d.items())) + f"|fps={fps}|body_model={body_model}|rig={rig}"
 
 
