@@ -167,7 +167,7 @@ def worker(run: Path, deadline: float) -> None:
                 break
             t0 = time.time()
             csv_out = run / "eval" / f"eval_{u}.csv"
-            e = ev.evaluate(checkpoints(run)[u], num_envs=spec["eval_envs"], seed=spec["seed"],
+            e = ev.evaluate(checkpoints(run)[u], num_envs=spec["eval_envs"],  # held-out eval seed
                             device=spec["device"], motions=spec["motions"], out_csv=csv_out)  # fmt: skip
             overall = next(r for r in e.table if r["scenario"] == "all")
             eval_s = time.time() - t0

@@ -18,7 +18,7 @@ How the numbers are computed:
   deviation; n = 1 gives no interval, NaN).
 * Steps to (a) ``mean_episode_length >= 0.9 * max`` (max = episode_length_s / policy step), (b)
   ``lin_vel_error < 0.25`` m/s (both the first ``train.csv`` row that meets it), (c) "walks on command"
-  (the first evaluated checkpoint whose table passes ``rl.evaluate.walks_on_command``). A run that
+  (the first evaluated checkpoint whose table passes the strict gate (``rl.gate.check_gate``)). A run that
   never meets it is *censored* at its last env steps: it is counted (``reached`` = k/n), and the arm's
   mean is then a lower bound, written ``> mean`` with no interval.
 * Ratio scratch / amass_init of steps to a threshold: the ratio of geometric means,
@@ -40,14 +40,14 @@ from pathlib import Path
 import numpy as np
 
 from warploco.atomic import atomic_path
-from warploco.rl.evaluate import WALKS_ON_COMMAND
+from warploco.rl.evaluate import CURVE_THRESHOLDS
 
 log = logging.getLogger("plot_fig2")
 
 THRESHOLDS = ("a_episode_length", "b_vel_error", "c_walks_on_command")
 """The three steps-to-threshold measures (see the module docstring)."""
-EPISODE_FRACTION = WALKS_ON_COMMAND["episode_fraction"]
-VEL_ERROR = WALKS_ON_COMMAND["vel_error"]
+EPISODE_FRACTION = CURVE_THRESHOLDS["episode_fraction"]
+VEL_ERROR = CURVE_THRESHOLDS["vel_error"]
 EVAL_METRICS = ("vel_error", "yaw_error", "hand_error", "fall_rate", "episode_length_s", "foot_slip", "action_rate")
 SUMMARY_FIELDS = (
     ["arm", "runs", "seeds", "budget_env_steps", "min_env_steps_done"]

@@ -19,15 +19,15 @@ from pathlib import Path
 
 import numpy as np
 
-from warploco.rl.evaluate import WALKS_ON_COMMAND
+from warploco.rl.evaluate import CURVE_THRESHOLDS
 
 CURVES = (
     ("mean_return", "mean return", None),
     ("mean_episode_length", "mean episode length [steps]", None),
-    ("lin_vel_error", "velocity error [m/s]", WALKS_ON_COMMAND["vel_error"]),
-    ("yaw_rate_error", "yaw-rate error [rad/s]", WALKS_ON_COMMAND["yaw_error"]),
+    ("lin_vel_error", "velocity error [m/s]", CURVE_THRESHOLDS["vel_error"]),
+    ("yaw_rate_error", "yaw-rate error [rad/s]", CURVE_THRESHOLDS["yaw_error"]),
     ("hand_pos_error", "hand error [m]", None),
-    ("fall_rate", "fall rate", WALKS_ON_COMMAND["fall_rate"]),
+    ("fall_rate", "fall rate", CURVE_THRESHOLDS["fall_rate"]),
 )
 
 
@@ -56,7 +56,7 @@ def crossings(run: dict[str, np.ndarray], max_len: float, window: int = 20) -> d
     rolling mean of the curve (None: it does not hold at the end of the run)."""
     keys = ("lin_vel_error", "yaw_rate_error", "fall_rate", "mean_episode_length")
     m = {k: rolling_mean(run[k], window) for k in keys}
-    g = WALKS_ON_COMMAND
+    g = CURVE_THRESHOLDS
     conds = {
         f"vel < {g['vel_error']:g}": m["lin_vel_error"] < g["vel_error"],
         f"yaw < {g['yaw_error']:g}": m["yaw_rate_error"] < g["yaw_error"],

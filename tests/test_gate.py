@@ -178,7 +178,7 @@ def test_settle_window_excludes_the_transient(schedule):
     tr.base_vel[since < 20] = 0.0  # still at rest for the first 0.4 s of every goal: steady state unaffected
     table = {r["scenario"]: r for r in g.compute_table(tr)}
     assert g.check_gate(list(table.values())).passed
-    assert table["walk_1.0"]["vel_err"] > 0.2  # the transient metric sees it
+    assert table["walk_1.0"]["vel_error"] > 0.2  # the transient metric sees it
 
 
 def test_missing_scenario_fails_and_the_table_prints(schedule):

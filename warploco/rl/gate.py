@@ -18,7 +18,7 @@ A **segment** is one goal held for 1-2 s (:func:`warploco.rl.evaluate.goal_sched
     response_s             median time from a segment's start until the 0.1 s trailing mean of the
                            main commanded component reaches 90 % of it (never reached: counted as
                            the segment's length); reach_frac: share of segments that reached it
-    vel_err, yaw_err, hand_err   transient-inclusive means over all alive steps (|v_xy - v*|, |yaw - yaw*|,
+    vel_error, yaw_error, hand_error transient-inclusive means over all alive steps (|v_xy - v*|, |yaw - yaw*|,
                            mean hand distance) -- reported, not gated
     foot_slip, action_rate, prior   as before (reported)
 
@@ -226,7 +226,7 @@ def compute_table(trace: Trace, gate: GateCfg = GATE) -> list[dict]:
         else:
             r["response_s"] = r["reach_frac"] = None
         live = in_k & alive
-        r["vel_err"], r["yaw_err"], r["hand_err"] = (_nanmean(x, live) for x in (vel_err, yaw_err, hand_err))
+        r["vel_error"], r["yaw_error"], r["hand_error"] = (_nanmean(x, live) for x in (vel_err, yaw_err, hand_err))
         r["foot_slip"] = _nanmean(np.asarray(trace.foot_slip, np.float64), live)
         r["action_rate"] = _nanmean(np.asarray(trace.action_rate, np.float64), live)
         r["prior"] = _nanmean(np.asarray(trace.prior, np.float64), live)
@@ -237,18 +237,16 @@ def compute_table(trace: Trace, gate: GateCfg = GATE) -> list[dict]:
     for key in ("ss_vx", "ss_vy", "ss_yaw", "track_rel_err", "cross_lin", "cross_yaw", "drift_lin", "drift_yaw"):
         a[key] = None
     a["ss_steps"] = int(steady.sum())
-    reach_rows = [r["hand_err_ss"] for r in rows if r["hand_err_ss"] is not None]
     a["hand_err_ss"] = None
     a["falls"], a["trials"], a["trial_unit"] = falls_env, E, "episode"
     a["fall_rate"] = falls_env / E
     a["fall_ub95"] = fall_upper_bound(falls_env, E, gate.confidence)
     a["response_s"] = a["reach_frac"] = None
-    a["vel_err"], a["yaw_err"], a["hand_err"] = (_nanmean(x, alive) for x in (vel_err, yaw_err, hand_err))
+    a["vel_error"], a["yaw_error"], a["hand_error"] = (_nanmean(x, alive) for x in (vel_err, yaw_err, hand_err))
     a["foot_slip"] = _nanmean(np.asarray(trace.foot_slip, np.float64), alive)
     a["action_rate"] = _nanmean(np.asarray(trace.action_rate, np.float64), alive)
     a["prior"] = _nanmean(np.asarray(trace.prior, np.float64), alive)
     a["episode_length_s"] = float(alive.sum(axis=0).mean()) * dt
-    del reach_rows
     rows.append(a)
     for r in rows:  # strict JSON: NaN -> None
         for key, v in r.items():
@@ -367,9 +365,9 @@ TABLE_COLUMNS = (
     ("fall_ub95", ".4f"),
     ("trials", "d"),
     ("response_s", ".2f"),
-    ("vel_err", ".3f"),
-    ("yaw_err", ".3f"),
-    ("hand_err", ".3f"),
+    ("vel_error", ".3f"),
+    ("yaw_error", ".3f"),
+    ("hand_error", ".3f"),
     ("foot_slip", ".3f"),
     ("action_rate", ".3f"),
     ("prior", ".3f"),
