@@ -10,12 +10,12 @@ log = logging.getLogger("warploco")
 
 
 def train(
-    preset: str = "tiny",
+    preset: str | None = None,
     out: Path | None = None,
     motions: Path | None = None,
     init: Path | None = None,
     resume: Path | None = None,
-    seed: int = 0,
+    seed: int | None = None,
     num_envs: int | None = None,
     max_steps: int | None = None,
     device: str | None = None,
@@ -25,14 +25,18 @@ def train(
     """Train a policy with PPO (rsl-rl) on the batched H1 env; writes checkpoints, train.csv, TensorBoard logs.
 
     Args:
-        preset: `tiny` (CPU smoke size), `paper` (eq. 4 + shaping, motion prior; one GPU) or `eq4`.
+        preset: `tiny` (CPU smoke size), `paper` (eq. 4 + shaping, motion prior; one GPU) or `eq4`
+            (default: the run's with --resume, else `tiny`).
         out: Run folder (default runs/train/<preset>-s<seed>).
-        motions: Motion library .npz (`warploco retarget`); `paper`/`eq4` need one for the prior.
-        init: Pretrained actor (`warploco pretrain --out actor.pt`) to start from.
-        resume: Run folder to continue exactly from its newest checkpoint (same preset and sizes).
-        seed: Seed of torch and of the env.
+        motions: Motion library .npz (`warploco retarget`); `paper`/`eq4` need one for the prior
+            (default with --resume: the run's, checked against its recorded sha256).
+        init: Pretrained actor (`warploco pretrain --out actor.pt`, same --preset) to start from.
+        resume: Run folder to continue exactly as recorded in its run.json (preset, seed, envs, motions,
+            budget): from its newest checkpoint, or from the start if it has none yet. A flag that
+            contradicts the run is an error.
+        seed: Seed of torch and of the env (default: the run's with --resume, else 0).
         num_envs: Override the preset's number of envs.
-        max_steps: Override the preset's total env-step budget.
+        max_steps: Override the preset's total env-step budget (with --resume: extend the run's).
         device: `cpu`, `cuda:0`, ... (default: CUDA when present).
         time_limit_s: Stop with a checkpoint once this much wall time has passed (a job of a chain).
         nproc: Processes to train on (data-parallel PPO): spawns `torchrun --standalone --nproc_per_node=NPROC`;
@@ -43,6 +47,23 @@ def train(
     from warploco.rl import train as _train
     from warploco.warp_setup import resolve_device
 
+    if time_limit_s is not None and not time_limit_s > 0:
+        raise ValueError(f"--time-limit-s must be > 0 s, got {time_limit_s}")
+    if resume is not None:
+        from warploco.rl import run_folder
+
+        if out is not None:
+            raise ValueError("--out and --resume exclude each other (--resume names the run folder)")
+        run = run_folder.read_manifest(resume)
+        if run is not None:  # what the run recorded, unless a flag says otherwise (then checked)
+            preset = preset or run["preset"]
+            seed = run["seed"] if seed is None else seed
+            num_envs = num_envs or run["num_envs"]
+            max_steps = max_steps or run["max_env_steps"]
+            if motions is None and run["motions"] is not None:
+                motions = Path(run["motions"]["path"])
+    preset = preset or "tiny"
+    seed = 0 if seed is None else seed
     cfg = presets.get_preset(preset)
     if num_envs is not None:
         if num_envs < 1:
@@ -80,6 +101,7 @@ def train(
         device=dev,
         seed=seed,
         time_limit_s=time_limit_s,
+        progress=_train.ProgressLine(total=cfg.iterations_for_budget) if rank is None or rank.is_main else None,
     )
     wl_dist.destroy_process_group()
     if rank is not None and not rank.is_main:
@@ -89,6 +111,8 @@ def train(
         f"{r.steps_per_s:,.0f} env steps/s this call: collection {r.collect_s:.1f} s, update {r.learn_s:.1f} s)\n"
         f"checkpoint: {r.checkpoint}"
     )
+    if r.stopped:
+        print(f"stopped early: {r.stopped}; continue with `warploco train --resume {run_dir}`")
 
 
 def eval(  # noqa: A001 (the subcommand's name)

@@ -98,9 +98,13 @@ class Checkpoint:
 
 def atomic_torch_save(obj, path: Path) -> Path:
     """``torch.save`` to a temp file in the same folder, then rename (no half-written checkpoint)."""
+    import io
+
     path = Path(path)
-    with atomic_path(path) as tmp:
-        torch.save(obj, tmp)
+    buf = io.BytesIO()
+    torch.save(obj, buf)  # serialised first: a full disk is then an OSError of the write, not torch's
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:  # "unexpected pos" RuntimeError
+        f.write(buf.getbuffer())
     return path
 
 

@@ -3,12 +3,19 @@
 :func:`train` builds everything from a typed :class:`~warploco.rl.presets.TrainCfg` and writes a run
 folder::
 
+    RUN/run.json            the run: budget, preset, seed, envs, motions (path + sha256), code version
+                            (:mod:`warploco.rl.run_folder`; ``--resume`` continues exactly that)
+    RUN/.lock               flock of the process writing the folder (one writer at a time)
     RUN/config.json         the full config (preset, env, runner, sizes, seed, device, command line)
-    RUN/train.csv           one row per PPO iteration (:data:`CSV_COLUMNS`)
-    RUN/model_<it>.pt       checkpoints (atomic: temp file + rename), one per ``save_interval``
-                            iterations and at the end; ``latest_checkpoint(RUN)`` finds the newest
-    RUN/events.*            TensorBoard logs (rsl-rl's table + our per-term rewards and errors)
+    RUN/train.csv           one row per PPO update (:data:`CSV_COLUMNS`)
+    RUN/model_<it>.pt       checkpoints (atomic: temp file + rename) named by PPO updates done, one per
+                            ``save_interval`` updates and at the end; ``latest_checkpoint(RUN)``
+    RUN/events.*            TensorBoard logs, one file per call, steps = PPO updates done
     RUN/report.json         summary of the last call (env steps, wall time, throughput)
+
+One rsl-rl ``learn()`` per call: checkpoints, the CSV row, callbacks (``WarplocoRunner.on_update``)
+and the stop checks (time limit, Ctrl-C) run in the runner's per-update hook, so the CSV's
+``iteration``, TensorBoard's step, the checkpoint's ``iter`` and its file name count the same updates.
 
 Checkpoints are rsl-rl's own (``actor_state_dict``, ``critic_state_dict``, ``optimizer_state_dict``,
 ``iter``) plus ``infos["warploco"]`` (:mod:`warploco.rl.checkpoint`): metadata that lets a
@@ -87,6 +94,8 @@ class TrainResult:
     """PPO update time of this call [s]."""
     world_size: int = 1
     """Processes (ranks) that trained; ``env_steps`` and ``steps_per_s`` are totals over them."""
+    stopped: str | None = None
+    """Why the call stopped before the budget (time limit, Ctrl-C), or None."""
 
 
 class WarplocoRunner(OnPolicyRunner):
@@ -104,7 +113,13 @@ class WarplocoRunner(OnPolicyRunner):
         self.dist = dist  # read by _configure_multi_gpu, which OnPolicyRunner.__init__ calls
         self.world_size = dist.world_size if dist is not None else 1
         self._rank_states: tuple[int, list] | None = None
-        super().__init__(env, to_rsl_rl(cfg.runner), log_dir=str(log_dir) if log_dir else None, device=device)
+        import contextlib
+        import io
+
+        printed = io.StringIO()
+        with contextlib.redirect_stdout(printed):  # rsl-rl prints the observation sets and both networks
+            super().__init__(env, to_rsl_rl(cfg.runner), log_dir=str(log_dir) if log_dir else None, device=device)
+        log.debug("%s", printed.getvalue())
         if dist is not None:
             from warploco.rl.distributed import normalize_advantages_globally
 
@@ -125,13 +140,129 @@ class WarplocoRunner(OnPolicyRunner):
         self._err_sum = torch.zeros(3, device=dev)
         self._falls = torch.zeros((), device=dev)
         self._steps_in_it = 0
-        # Checkpoints come from the chunked learn() calls of train(): each saves once, at its end.
-        # rsl-rl's periodic save (``it % save_interval == 0``, true at a fresh run's first iteration
-        # whatever the interval) is skipped by save() unless the iteration logged last is the final one.
-        self._final_it = True
+        # One learn() per run: checkpoints come from the per-update hook (_after_update), every
+        # ``save_every`` updates, at the end of the learn() call and when a stop is asked for; rsl-rl's
+        # own saves inside learn() are ignored (save() while _in_learn and not _saving).
+        self.save_every = int(cfg.runner.save_interval)
+        self.on_update: list = []
+        """Per-update callbacks ``fn(runner, row)`` after the update's CSV row (and its checkpoint,
+        if due) are written; ``runner.checkpoint_path`` names the newest checkpoint."""
+        self.stop_check = None
+        """``fn() -> str | None``: a reason to stop after this update (time limit, Ctrl-C); checked
+        every update (at checkpoint boundaries only in a distributed run, where it is collective)."""
+        self.progress = None
+        """``fn(runner, row)`` printing a progress line (None: silent; rsl-rl's banner is never printed)."""
+        self.freeze_actor_until = 0
+        """Critic warm-up: the actor's parameters stay frozen while ``updates`` is below this."""
+        self.stopped: str | None = None
+        self.checkpoint_path: Path | None = None
+        self._in_learn = False
+        self._saving = False
+        self._learn_end = 0
+        self._learn_t0 = 0.0
+        self._learn_u0 = 0
+        self._purge_step: int | None = None
+        self._actor_flags: list[bool] | None = None
         self.logger.process_env_step = self._process_env_step  # sync-free replacement
         self._rsl_log = self.logger.log
         self.logger.log = self._log
+        self.logger.init_logging_writer = self._init_logging_writer
+
+    # -- the learning loop -------------------------------------------------------------------------
+
+    def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
+        """rsl-rl's ``learn`` for ``num_learning_iterations`` PPO updates, numbered by the updates done
+        (rsl-rl's ``it`` = this runner's ``updates`` after the update: the console, TensorBoard, the
+        CSV and the checkpoints count the same). Returns early (``self.stopped`` set, a checkpoint
+        written) when ``stop_check`` asks for it."""
+        self._learn_end = self.updates + int(num_learning_iterations)
+        self._learn_t0, self._learn_u0 = time.perf_counter(), self.updates
+        self.current_learning_iteration = self.updates + 1  # rsl-rl's first ``it`` of this call
+        self.stopped = None
+        if self.updates < self.freeze_actor_until:
+            self._freeze_actor(True)
+        self._in_learn = True
+        try:
+            super().learn(int(num_learning_iterations), init_at_random_ep_len=init_at_random_ep_len)
+        except _StopRun:
+            pass
+        finally:
+            self._in_learn = False
+            self._freeze_actor(False)
+            self.current_learning_iteration = self.updates
+            if self.logger.writer is not None:
+                self.logger.writer.flush()
+
+    def close(self) -> None:
+        """Close the TensorBoard writer (one event file per ``train`` call)."""
+        if self.logger.writer is not None:
+            self.logger.writer.close()
+            self.logger.writer = None
+
+    def _init_logging_writer(self) -> None:
+        """One TensorBoard writer for the runner's life (rsl-rl makes a new event file per learn());
+        a resumed run purges the events a killed job logged past its checkpoint."""
+        if self.logger.writer is not None or self.logger.log_dir is None or self.logger.disable_logs:
+            return
+        import contextlib
+        import io
+
+        from torch.utils.tensorboard import SummaryWriter
+
+        purge = self.updates + 1 if self.updates > 0 else None
+        self.logger.writer = SummaryWriter(log_dir=self.logger.log_dir, flush_secs=10, purge_step=purge)
+        with contextlib.redirect_stdout(io.StringIO()):  # rsl-rl prints "Storing git diff ..."
+            self.logger._store_code_state()
+
+    def _freeze_actor(self, on: bool) -> None:
+        actor = self.alg.get_policy()
+        if on and self._actor_flags is None:
+            self._actor_flags = [p.requires_grad for p in actor.parameters()]
+            for p in actor.parameters():
+                p.requires_grad_(False)
+        elif not on and self._actor_flags is not None:
+            for p, f in zip(actor.parameters(), self._actor_flags, strict=True):
+                p.requires_grad_(f)
+            self._actor_flags = None
+
+    def _after_update(self, row: dict) -> None:
+        """The per-update hook: checkpoint when due, callbacks, progress line, stop."""
+        if self._actor_flags is not None and self.updates >= self.freeze_actor_until:
+            self._freeze_actor(False)
+        due = self.updates % self.save_every == 0 or self.updates >= self._learn_end
+        reason = None
+        if self.stop_check is not None and self.updates < self._learn_end:
+            if self.dist is None:
+                reason = self.stop_check()
+            elif due:
+                from warploco.rl.distributed import any_rank
+
+                r = self.stop_check()
+                reason = (r or "stop asked on another rank") if any_rank(r is not None) else None
+        if due or reason:
+            self.write_checkpoint()
+        for fn in self.on_update:
+            fn(self, row)
+        if self.progress is not None:
+            self.progress(self, row)
+        if reason:
+            self.stopped = reason
+            raise _StopRun(reason)
+
+    def write_checkpoint(self) -> Path:
+        """``RUN/model_<updates>.pt`` now (every rank calls it in a distributed run; rank 0 writes)."""
+        if self.dist is not None:
+            from warploco.rl.distributed import gather_to_main
+
+            self._rank_states = (self.updates, gather_to_main(self.training_state()))
+        path = Path(self.logger.log_dir or ".") / f"model_{self.updates}.pt"
+        self._saving = True
+        try:
+            self.save(str(path))
+        finally:
+            self._saving = False
+        self.checkpoint_path = path
+        return path
 
     def _configure_multi_gpu(self) -> None:
         """rsl-rl's multi-GPU setup from ``self.dist`` (not the environment), gloo on the CPU allowed."""
@@ -185,7 +316,11 @@ class WarplocoRunner(OnPolicyRunner):
         self._err_sum.zero_(), self._falls.zero_()
         self._steps_in_it = 0
         self.alg.get_policy().distribution.repair_()  # std guard after the update
-        self._rsl_log(**kw)
+        import contextlib
+        import io
+
+        with contextlib.redirect_stdout(io.StringIO()):  # rsl-rl's 45-line banner: TensorBoard only
+            self._rsl_log(**kw)
         self.updates += 1
         self.wall_s += kw["collect_time"] + kw["learn_time"]
         self.collect_s += kw["collect_time"]
@@ -217,12 +352,7 @@ class WarplocoRunner(OnPolicyRunner):
         if self.logger.writer is not None:
             for k in ("lin_vel_error", "yaw_rate_error", "hand_pos_error", "fall_rate"):
                 self.logger.writer.add_scalar(f"Goal/{k}", row[k], kw["it"])
-        self._final_it = kw["it"] == kw["total_it"] - 1
-        if self.dist is not None and self._final_it:
-            # rsl-rl saves after this (rank 0 only): collect the other ranks' training state now
-            from warploco.rl.distributed import gather_to_main
-
-            self._rank_states = (self.updates, gather_to_main(self.training_state()))
+        self._after_update(row)
 
     # -- checkpoints -------------------------------------------------------------------------------
 
@@ -230,12 +360,12 @@ class WarplocoRunner(OnPolicyRunner):
         """Atomic rsl-rl checkpoint with ``infos["warploco"]`` = metadata + training state.
 
         Distributed: rank 0 writes, with ``state["world_size"]`` and ``state["rank_states"]`` (ranks
-        1.., gathered at the iteration's log); the other ranks write nothing."""
-        if not self._final_it or (self.dist is not None and not self.dist.is_main):
-            return  # rsl-rl's periodic save mid-chunk, or a rank that is not rank 0
+        1.., gathered by :meth:`write_checkpoint`); the other ranks write nothing."""
+        if (self._in_learn and not self._saving) or (self.dist is not None and not self.dist.is_main):
+            return  # rsl-rl's own saves inside learn() (ours come from _after_update), or not rank 0
         path = str(Path(path).with_name(f"model_{self.updates}.pt"))  # named by PPO updates done
         saved = self.alg.save()
-        saved["iter"] = self.current_learning_iteration
+        saved["iter"] = self.updates  # PPO updates done (what the policy sidecar reports)
         state = self.training_state()
         if self.dist is not None:
             if self._rank_states is None or self._rank_states[0] != self.updates:
@@ -279,6 +409,41 @@ class WarplocoRunner(OnPolicyRunner):
             log.warning("checkpoint holds no env state: every env starts a new episode (not an exact resume)")
         self.logger.rewbuffer.extend(state["rewbuffer"])
         self.logger.lenbuffer.extend(state["lenbuffer"])
+
+
+class ProgressLine:
+    """A compact progress line per PPO update (instead of rsl-rl's 45-line banner)::
+
+        update 12/500  98,304 env steps  return 3.21  length 45  falls 0.10  12,345 steps/s  ETA 0:04:10
+
+    ``every``: print every n-th update (and the last of the call); ``stream``: where to (stdout)."""
+
+    def __init__(self, *, total: int, every: int = 1, stream=None) -> None:
+        self.total, self.every, self.stream = int(total), max(1, int(every)), stream
+
+    def __call__(self, runner: WarplocoRunner, row: dict) -> None:
+        import datetime
+        import sys
+
+        u = runner.updates
+        if u % self.every and u < runner._learn_end and runner.stopped is None:
+            return
+        done = u - runner._learn_u0
+        el = time.perf_counter() - runner._learn_t0
+        eta = el / done * max(0, self.total - u) if done else math.nan
+        rate = done * runner.env.num_envs * runner.world_size * runner.cfg["num_steps_per_env"] / el if el > 0 else 0
+        ret = row["mean_return"]
+        line = (
+            f"update {u}/{self.total}  {row['env_steps']:,} env steps  "
+            + (f"return {ret:.3g}  length {row['mean_episode_length']:.0f}  " if ret == ret else "")
+            + f"falls {row['fall_rate']:.2f}  {rate:,.0f} steps/s  "
+            + (f"ETA {datetime.timedelta(seconds=int(eta))}" if eta == eta else "")
+        )
+        print(line, file=self.stream or sys.stdout, flush=True)
+
+
+class _StopRun(Exception):
+    """Raised by the per-update hook to leave rsl-rl's learn() after a checkpoint."""
 
 
 # ------------------------------------------------------------------------------------------------
@@ -329,23 +494,37 @@ def train(
     seed: int = 0,
     time_limit_s: float | None = None,
     chunk_iterations: int | None = None,
+    progress=None,
+    on_update=(),
 ) -> TrainResult:
     """Train (or continue training) a policy; see the module docstring for what ``run_dir`` holds.
+
+    One rsl-rl ``learn()`` per call: checkpoints every ``chunk_iterations`` updates (default
+    ``runner.save_interval``) and at the end, from the runner's per-update hook.
 
     Args:
         cfg: The preset and its overrides (``cfg.max_env_steps`` is the run's total budget).
         run_dir: Run folder (created; with ``resume``, the folder of the run to continue).
         motions: Motion library (.npz) for the prior / hand goals / reference states.
         init: Pretrained actor (``warploco pretrain``'s ``actor.pt``) to start from.
-        resume: Continue the run in ``run_dir`` from its newest checkpoint, exactly.
+        resume: Continue the run in ``run_dir`` exactly: from its newest checkpoint, or from the start
+            (its CSV and events cleared) when it has none yet. Its ``run.json`` must agree with
+            ``cfg.preset``, ``cfg.num_envs``, ``seed`` and ``motions`` (``ValueError`` naming the flag);
+            a different ``cfg.max_env_steps`` changes the budget (logged, recorded).
         device: ``cpu`` or ``cuda:N`` (distributed: ``cpu`` or ``cuda:LOCAL_RANK``).
         seed: Seed of torch and of the env's random streams.
-        time_limit_s: Stop (with a checkpoint) at the first chunk boundary after this many seconds.
-        chunk_iterations: Iterations per ``learn`` call between time checks and checkpoints
-            (default ``runner.save_interval``).
+        time_limit_s: Stop (with a checkpoint) at the first checkpoint boundary after this many seconds.
+        chunk_iterations: Updates between checkpoints (and time checks in a distributed run).
+        progress: ``fn(runner, row)`` called after every update (a progress line), or None.
+        on_update: More per-update callbacks ``fn(runner, row)`` (:attr:`WarplocoRunner.on_update`).
+
+    Ctrl-C (SIGINT) stops after the current update with a checkpoint (``TrainResult.stopped``); a
+    second Ctrl-C interrupts at once.
     """
     from warploco.imitation.motion_lib import MotionLibrary
     from warploco.rl import distributed as wl_dist
+    from warploco.rl import resources
+    from warploco.rl import run_folder as rf
 
     run_dir = Path(run_dir)
     # under torchrun: one rank; cfg.num_envs is the total, the env streams those of the total-env run,
@@ -356,104 +535,249 @@ def train(
     n_local = wl_dist.split_envs(cfg.num_envs, world)
     if dist is not None:
         device = wl_dist.rank_device(device, dist)
+    if time_limit_s is not None and not time_limit_s > 0:
+        raise ValueError(f"--time-limit-s must be > 0 s, got {time_limit_s}")
+    if resume and (early := rf.read_manifest(run_dir)) is not None:  # a contradicting flag: the first error
+        rf.check_resume(early, cfg, seed=seed, motions=motions, run_dir=run_dir, env_steps_done=0)
+    if chunk_iterations is not None and chunk_iterations < 1:
+        raise ValueError(f"chunk_iterations must be >= 1, got {chunk_iterations}")
     if cfg.needs_motion_lib and motions is None and cfg.env.prior.reference == "library":
         raise ValueError(f"preset {cfg.preset!r} needs a motion library (--motions lib.npz): its prior reads one")
     if motions is not None and not Path(motions).is_file():
         raise FileNotFoundError(f"--motions {motions}: no such file")
     if init is not None and resume:
         raise ValueError("--init and --resume exclude each other (a resumed run already holds its actor)")
-    start = None
-    if resume:
-        start = ckpt_mod.load_checkpoint(latest_checkpoint(run_dir), device="cpu")
-        ckpt_mod.check_compatible(start, cfg)
-    elif run_dir.exists() and any(run_dir.glob("model_*.pt")):
-        raise FileExistsError(f"{run_dir} already holds a run; use --resume to continue it or another --out")
-    lib = MotionLibrary.load(motions) if motions is not None else None
-    if lib is not None and cfg.env.prior.reference != "library":
-        log.info(
-            "--motions given: the motion prior reads the library (prior.reference 'library', not %r)",
-            cfg.env.prior.reference,
-        )
-        cfg.env.prior.reference = "library"
-    cfg.env.seed = seed
-    torch.manual_seed(seed + rank)
+    if init is not None:
+        check_init_file(init, cfg)
+    resources.check_memory(cfg, n_local, device)
+    resources.check_output_dir(run_dir, what="--resume" if resume else "--out")
+    if resume and not (run_dir / rf.RUN_JSON).is_file() and not any(run_dir.glob("model_*.pt")):
+        raise FileNotFoundError(f"{run_dir}: no checkpoint (model_<iteration>.pt) and no {rf.RUN_JSON} to resume from")
+    if not resume and run_dir.exists():
+        held = [n for n in (rf.RUN_JSON, "train.csv") if (run_dir / n).exists()] + [
+            p.name for p in run_dir.glob("model_*.pt")
+        ]
+        if held:
+            raise FileExistsError(
+                f"{run_dir} already holds a run ({', '.join(sorted(held)[:3])}); continue it with --resume {run_dir} "
+                "or use another --out"
+            )
+
+    created = main and not run_dir.exists()
+    lock = None
+    written: list[Path] = []
     if main:
         run_dir.mkdir(parents=True, exist_ok=True)
-    vec_env = build_env(dataclasses.replace(cfg, num_envs=n_local), device=device, motion_lib=lib)
-    if dist is not None:
-        wl_dist.restream_env(vec_env.env, seed=seed, first=rank * n_local, total=cfg.num_envs)
-    run_init = init if start is None else start.meta.get("init")
-    log_dir = run_dir if main else None
-    runner = build_runner(cfg, vec_env, log_dir=log_dir, motions=motions, init=run_init, dist=dist)
-    if start is not None:
-        runner.load(str(start.path), map_location=str(vec_env.device))
-        runner.load_training_state(start.state)
-        if start.meta.get("init"):  # a run started from a pretrained actor keeps its normaliser frozen
-            from warploco.rl.init import freeze_actor_normalizer
+        lock = rf.RunLock(run_dir).acquire()
+    try:
+        if main:
+            rf.remove_stale_temp_files(run_dir)
+        start = None
+        manifest = rf.read_manifest(run_dir) if resume else None
+        if resume:
+            found = [p for p in run_dir.glob("model_*.pt") if re.fullmatch(r"model_(\d+)\.pt", p.name)]
+            if found:
+                start = ckpt_mod.load_checkpoint(latest_checkpoint(run_dir), device="cpu")
+                ckpt_mod.check_compatible(start, cfg)
+            if manifest is None:  # a folder seeded with a copied checkpoint, or an older warploco's run
+                manifest = rf.manifest_from_checkpoint(start, seed=seed, motions=motions)
+                if start.meta.get("preset") not in (None, cfg.preset):
+                    raise ValueError(
+                        f"--preset {cfg.preset} contradicts the checkpoint's preset {start.meta['preset']!r}"
+                    )
+                if main:
+                    rf.write_manifest(run_dir, manifest)
+            done = start.env_steps if start is not None else 0
+            budget = rf.check_resume(manifest, cfg, seed=seed, motions=motions, run_dir=run_dir, env_steps_done=done)
+            if start is not None and budget <= done:
+                raise ValueError(
+                    f"{run_dir}: the run is complete ({done} of its {budget} env steps); pass --max-steps above "
+                    f"{done} to extend it"
+                )
+            if main:
+                manifest = rf.extend_budget(run_dir, manifest, budget)
+            if start is None:  # killed before its first checkpoint: start over, same settings
+                log.info("%s has no checkpoint yet: training it from the start", run_dir)
+                init = Path(manifest["init"]) if manifest.get("init") else None
+                if init is not None:
+                    check_init_file(init, cfg)
+                if main:
+                    for p in [run_dir / "train.csv", run_dir / "report.json", *run_dir.glob("events.out.tfevents.*")]:
+                        p.unlink(missing_ok=True)
+        lib = MotionLibrary.load(motions) if motions is not None else None
+        if lib is not None and cfg.env.prior.reference != "library":
+            log.info(
+                "--motions given: the motion prior reads the library (prior.reference 'library', not %r)",
+                cfg.env.prior.reference,
+            )
+            cfg.env.prior.reference = "library"
+        cfg.env.seed = seed
+        torch.manual_seed(seed + rank)
+        vec_env = build_env(dataclasses.replace(cfg, num_envs=n_local), device=device, motion_lib=lib)
+        if dist is not None:
+            wl_dist.restream_env(vec_env.env, seed=seed, first=rank * n_local, total=cfg.num_envs)
+        run_init = init if start is None else start.meta.get("init")
+        log_dir = run_dir if main else None
+        runner = build_runner(cfg, vec_env, log_dir=log_dir, motions=motions, init=run_init, dist=dist)
+        if start is not None:
+            runner.load(str(start.path), map_location=str(vec_env.device))
+            runner.load_training_state(start.state)
+            if start.meta.get("init"):  # a run started from a pretrained actor keeps its normaliser frozen
+                from warploco.rl.init import freeze_actor_normalizer
 
-            freeze_actor_normalizer(runner)
-        if main:
-            _truncate_csv(runner.csv_path, runner.updates)
-        log.info("resumed %s at %d PPO updates (%d env steps)", start.path, runner.updates, start.env_steps)
-    else:
-        info = {"motions": str(motions) if motions else None, "init": str(init) if init else None}
-        info.update(world_size=world, num_envs_per_rank=n_local)
-        if main:
-            _write_json(run_dir / "config.json", {"train": to_dict(cfg), "seed": seed, "device": device, **info})
-        if init is not None:
+                freeze_actor_normalizer(runner)
+            if main:
+                _truncate_csv(runner.csv_path, runner.updates)
+            log.info("resumed %s at %d PPO updates (%d env steps)", start.path, runner.updates, start.env_steps)
+        elif init is not None:
             from warploco.rl.init import apply_pretrained_actor
 
             apply_pretrained_actor(runner, init, init_std=cfg.init_std)
+        if start is None and main:
+            if manifest is None:
+                manifest = rf.make_manifest(cfg, seed=seed, motions=motions, init=init, world_size=world)
+                written.append(rf.write_manifest(run_dir, manifest))
+            info = {"motions": str(motions) if motions else None, "init": str(init) if init else None}
+            info.update(world_size=world, num_envs_per_rank=n_local)
+            written.append(
+                _write_json(run_dir / "config.json", {"train": to_dict(cfg), "seed": seed, "device": device, **info})
+            )
+    except BaseException:
+        if lock is not None:
+            for p in written:
+                p.unlink(missing_ok=True)
+            lock.release(remove=created)
+            if created:
+                _remove_if_empty(run_dir)
+        raise
+
     total = cfg.iterations_for_budget
-    chunk = chunk_iterations or cfg.runner.save_interval
+    if chunk_iterations is not None:
+        runner.save_every = chunk_iterations
+    runner.progress = progress
+    runner.on_update.extend(on_update)
+    if start is None and init is not None and cfg.critic_warmup_iterations > 0:
+        runner.freeze_actor_until = min(cfg.critic_warmup_iterations, total)
+    elif start is not None and start.meta.get("init") and runner.updates < cfg.critic_warmup_iterations:
+        runner.freeze_actor_until = min(cfg.critic_warmup_iterations, total)
     t_start, u_start = time.perf_counter(), runner.updates
-    first = start is None
-    if first and init is not None and cfg.critic_warmup_iterations > 0:
-        _critic_warmup(runner, min(cfg.critic_warmup_iterations, total))
-        first = False
-    while runner.updates < total:
-        n = min(chunk, total - runner.updates)
-        runner.learn(n, init_at_random_ep_len=first)
-        first = False
-        late = time_limit_s is not None and time.perf_counter() - t_start >= time_limit_s
-        if wl_dist.any_rank(late) and runner.updates < total:  # every rank stops at the same chunk
-            log.info("time limit %.0f s reached after %d updates; resume with --resume", time_limit_s, runner.updates)
-            break
-    wall_call = time.perf_counter() - t_start
-    path = Path(run_dir) / f"model_{runner.updates}.pt"
-    # the final state: written by the last learn() call's own save (or, when no update ran, the
-    # checkpoint this call resumed from)
-    steps_call = (runner.updates - u_start) * cfg.num_envs * cfg.runner.num_steps_per_env
-    result = TrainResult(
-        run_dir=run_dir,
-        checkpoint=path,
-        iterations=runner.updates,
-        env_steps=runner.updates * cfg.num_envs * cfg.runner.num_steps_per_env,
-        wall_s=runner.wall_s,
-        steps_per_s=steps_call / wall_call if wall_call > 0 else math.nan,
-        collect_s=runner.collect_s,
-        learn_s=runner.learn_s,
-        world_size=world,
-    )
-    if main:
-        _write_json(
-            run_dir / "report.json",
-            {k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(result).items()},
+    interrupted: list[str] = []
+
+    def stop_check() -> str | None:
+        if interrupted:
+            return "interrupted (Ctrl-C)"
+        if time_limit_s is not None and time.perf_counter() - t_start >= time_limit_s:
+            return f"time limit {time_limit_s:g} s reached"
+        return None
+
+    runner.stop_check = stop_check
+    try:
+        with _sigint_stops(interrupted):
+            try:
+                runner.learn(total - runner.updates, init_at_random_ep_len=start is None)
+            finally:
+                runner.close()
+        if runner.stopped:
+            log.warning("%s after %d updates; continue with --resume %s", runner.stopped, runner.updates, run_dir)
+        wall_call = time.perf_counter() - t_start
+        steps_call = (runner.updates - u_start) * cfg.num_envs * cfg.runner.num_steps_per_env
+        result = TrainResult(
+            run_dir=run_dir,
+            checkpoint=runner.checkpoint_path or Path(run_dir) / f"model_{runner.updates}.pt",
+            iterations=runner.updates,
+            env_steps=runner.updates * cfg.num_envs * cfg.runner.num_steps_per_env,
+            wall_s=runner.wall_s,
+            steps_per_s=steps_call / wall_call if wall_call > 0 else math.nan,
+            collect_s=runner.collect_s,
+            learn_s=runner.learn_s,
+            world_size=world,
+            stopped=runner.stopped,
         )
+        if main:
+            _write_json(
+                run_dir / "report.json",
+                {k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(result).items()},
+            )
+    finally:
+        if lock is not None:
+            lock.release()
     return result
 
 
-def _critic_warmup(runner: WarplocoRunner, iterations: int) -> None:
-    """PPO iterations with the actor frozen (value function only)."""
-    actor = runner.alg.get_policy()
-    flags = [p.requires_grad for p in actor.parameters()]
-    for p in actor.parameters():
-        p.requires_grad_(False)
+def check_init_file(init: Path, cfg: TrainCfg) -> None:
+    """Refuse an ``--init`` file that is not a pretrained actor for ``cfg``'s network, before anything is
+    built: a PPO checkpoint, or an actor of other sizes (naming the preset that fits)."""
+    from warploco.imitation import pretrain as P
+    from warploco.rl import presets
+
+    init = Path(init)
+    if not init.is_file():
+        raise FileNotFoundError(f"--init {init}: no such file")
     try:
-        runner.learn(iterations, init_at_random_ep_len=True)
-    finally:
-        for p, f in zip(actor.parameters(), flags, strict=True):
-            p.requires_grad_(f)
+        ck = P.load_actor_checkpoint(init)
+    except ValueError:
+        try:
+            ckpt_mod.load_checkpoint(init)
+        except ValueError:
+            pass
+        else:
+            raise ValueError(
+                f"--init {init}: a PPO training checkpoint, not a pretrained actor (`warploco pretrain --out "
+                "actor.pt`); continue its run with --resume RUN"
+            ) from None
+        raise ValueError(
+            f"--init {init}: not a pretrained actor (expected `warploco pretrain --out actor.pt`'s file)"
+        ) from None
+    theirs = ck.get("policy_cfg", {})
+    dims = lambda d: (list(d.get("actor_hidden_dims", [])), d.get("activation"))  # noqa: E731
+    mine = dataclasses.asdict(cfg.runner.policy)
+    if dims(theirs) != dims(mine):
+        fits = [
+            n for n in presets.PRESETS if dims(dataclasses.asdict(presets.get_preset(n).runner.policy)) == dims(theirs)
+        ]
+        fix = f"; train it with --preset {fits[0]}" if fits else ""
+        raise ValueError(
+            f"--init {init}: actor hidden dims {dims(theirs)[0]} ({theirs.get('activation')}), preset "
+            f"{cfg.preset!r} builds {dims(mine)[0]} ({mine.get('activation')}){fix}"
+        )
+
+
+class _sigint_stops:
+    """While active, the first SIGINT appends to ``flag`` (the run stops after the update, with a
+    checkpoint); a second one raises ``KeyboardInterrupt``. A no-op outside the main thread."""
+
+    def __init__(self, flag: list) -> None:
+        self.flag, self.old = flag, None
+
+    def __enter__(self):
+        import signal
+        import threading
+
+        if threading.current_thread() is not threading.main_thread():
+            return self
+
+        def handler(signum, frame):
+            if self.flag:
+                raise KeyboardInterrupt
+            self.flag.append(signum)
+            log.warning("Ctrl-C: stopping after this PPO update with a checkpoint (press again to abort)")
+
+        self.old = signal.signal(signal.SIGINT, handler)
+        return self
+
+    def __exit__(self, *exc):
+        import signal
+
+        if self.old is not None:
+            signal.signal(signal.SIGINT, self.old)
+        return False
+
+
+def _remove_if_empty(path: Path) -> None:
+    try:
+        path.rmdir()
+    except OSError:
+        pass
 
 
 def _truncate_csv(path: Path | None, updates: int) -> None:
@@ -468,5 +792,5 @@ def _truncate_csv(path: Path | None, updates: int) -> None:
         w.writerows(keep)
 
 
-def _write_json(path: Path, data: dict) -> None:
-    write_text_atomic(path, json.dumps(data, indent=2, default=str) + "\n")
+def _write_json(path: Path, data: dict) -> Path:
+    return write_text_atomic(path, json.dumps(data, indent=2, default=str) + "\n")
