@@ -580,9 +580,16 @@ class H1GoalEnv:
             bad = (~torch.isfinite(action)).any(dim=1).nonzero().flatten()[:8].tolist()
             raise ValueError(f"non-finite action entries in envs {bad}")
 
-    def reset(self) -> dict[str, torch.Tensor]:
-        """Reset every env (new initial states and goals); returns the observations."""
+    def reset(self, seed: int | None = None) -> dict[str, torch.Tensor]:
+        """Reset every env (new initial states and goals); returns the observations.
+
+        Args:
+            seed: Re-seed every env's random stream first (as at construction with ``cfg.seed = seed``),
+                so that the same seed gives the same initial states (periodic evaluation).
+        """
         with wp.ScopedDevice(self.device):
+            if seed is not None:
+                k_reset.seed_rng(int(seed), self.rng_state)
             self._reset_envs(self._all_envs)
         return self.obs
 

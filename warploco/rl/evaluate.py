@@ -460,26 +460,40 @@ def evaluate(
     return result
 
 
-def _run_warp(loaded: _Loaded, cfg, schedule, seed, device, motions, record, record_envs, policy):
+def make_eval_env(cfg, num_envs: int, horizon: int, seed: int, device: str, motion_lib=None):
+    """The MuJoCo Warp env of an evaluation: ``cfg`` (a copy is changed) with the eval seed, no goal
+    resampling (the schedule sets the goals) and no time-out inside ``horizon`` policy steps."""
+    import copy
+
     from warploco.envs.h1_goal import H1GoalEnv
+
+    cfg = copy.deepcopy(cfg)
+    cfg.seed = int(seed)
+    cfg.commands.resample_interval = (1.0e6, 1.0e6)
+    cfg.terminations.episode_length_s = horizon * cfg.policy_dt + 1.0
+    return H1GoalEnv(cfg, num_envs=num_envs, device=device, motion_lib=motion_lib)
+
+
+def actor_callable(actor, num_envs: int):
+    """obs dict -> deterministic actions of an rsl-rl actor (the Gaussian's mean)."""
+
+    def act(obs):
+        from tensordict import TensorDict
+
+        td = TensorDict({"policy": obs["policy"], "critic": obs["critic"]}, batch_size=[num_envs])
+        return actor(td)
+
+    return act
+
+
+def _run_warp(loaded: _Loaded, cfg, schedule, seed, device, motions, record, record_envs, policy):
     from warploco.imitation.motion_lib import MotionLibrary
 
     if cfg.prior.reference == "library" and motions is None:
         raise ValueError(f"{loaded.label}: its prior reads a motion library; pass --motions lib.npz")
     lib = MotionLibrary.load(motions) if motions is not None else None
-    cfg.seed = int(seed)
-    cfg.commands.resample_interval = (1.0e6, 1.0e6)  # the schedule sets the goals
-    T = schedule.scenario.shape[0]
-    cfg.terminations.episode_length_s = T * schedule.dt + 1.0  # no time-out inside the horizon
-    E = schedule.scenario.shape[1]
-    env = H1GoalEnv(cfg, num_envs=E, device=device, motion_lib=lib)
+    T, E = schedule.scenario.shape
+    env = make_eval_env(cfg, E, T, seed, device, lib)
     if policy is None:
         policy = loaded.torch_actor(str(env.torch_device))
-
-    def act(obs):
-        from tensordict import TensorDict
-
-        td = TensorDict({"policy": obs["policy"], "critic": obs["critic"]}, batch_size=[E])
-        return policy(td)
-
-    return _warp_trace(env, act, schedule, record, record_envs)
+    return _warp_trace(env, actor_callable(policy, E), schedule, record, record_envs)
