@@ -154,8 +154,9 @@ def test_retarget_synthetic_set_meets_acceptance(synthetic_set, cpu, model):
     feet = [model.point_names.index(n) for n in ("left_foot", "left_ball", "right_foot", "right_ball")]
     contact = quality.foot_contacts(np.repeat(t.stance, 2, axis=1), t.pos[:, feet])
     skate = quality.foot_skate(pts[:, feet], lib.fps, contact)
-    # the library stores float32 poses: frame-to-frame differences of their FK agree to ~0.01 cm/s
-    assert skate == pytest.approx(clips[i]["foot_skate"], rel=1e-3, abs=1e-4)
+    # the library stores float32 poses: frame-to-frame differences of their FK agree to ~0.01 cm/s; the
+    # report's contacts also see the targets' grounding lift (a few frames), which build_targets lacks
+    assert skate == pytest.approx(clips[i]["foot_skate"], rel=1e-3, abs=5e-4)
     assert contact[:, [1, 3]].sum() == t.stance.sum()  # the balls count on every source stance frame
     assert 0.7 * t.stance.sum() < contact[:, [0, 2]].sum() < t.stance.sum()  # the sites not in heel rise
 

@@ -72,6 +72,10 @@ def test_streamed_library_equals_the_in_memory_one(root, tmp_path, cpu):
     np.testing.assert_allclose(lib.metrics["kp_err_mean"], ref.metrics["kp_err_mean"], rtol=1e-6)
     assert [c["name"] for c in run.report["clips"]] == list(lib.clip_names)
     assert run.report["summary"]["clips"] == len(paths)
+    # loading and target building in a worker process (the GPU default) gives the same library
+    pooled = retarget.retarget_stream(paths, out=tmp_path / "pooled.npz", amass_root=root, config=small,
+                                      device=cpu, progress=False, workers=1)  # fmt: skip
+    np.testing.assert_array_equal(MotionLibrary.load(pooled.library).q, lib.q)
 
 
 class _Interrupted(Exception):
@@ -86,16 +90,16 @@ def test_an_interrupted_run_resumes(root, tmp_path, cpu, monkeypatch):
     paths = _good(root)
     cfg = dataclasses.replace(retarget.RetargetConfig(), max_batch_frames=1)  # one clip per batch
     out = tmp_path / "lib.npz"
-    real = retarget.retarget_motions
+    real = retarget._retarget_clips
     calls, armed = [], [True]
 
-    def interrupted(motions, **kw):
-        calls.append([m.source for m in motions])
+    def interrupted(prepared, *a, **kw):
+        calls.append([c.motion.source for c in prepared])
         if len(calls) == 2 and armed and armed.pop():
             raise _Interrupted("killed")
-        return real(motions, **kw)
+        return real(prepared, *a, **kw)
 
-    monkeypatch.setattr(retarget, "retarget_motions", interrupted)
+    monkeypatch.setattr(retarget, "_retarget_clips", interrupted)
     with pytest.raises(_Interrupted):
         retarget.retarget_stream(paths, out=out, amass_root=root, config=cfg, device=cpu, progress=False)
     manifest = json.loads((retarget.parts_dir(out) / "manifest.json").read_text())

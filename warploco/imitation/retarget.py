@@ -114,6 +114,10 @@ class RetargetConfig:
     """Key points whose rest bone (parent -> point) fits the global scale (thigh and shank)."""
     iterations: int = 20
     """LM iterations of the first IK pass."""
+    first_pass_stride: int = 4
+    """The first pass solves every ``first_pass_stride``-th frame (and each clip's last) from the
+    default pose and interpolates the frames between; the second pass then solves every frame from
+    that (smoothed) guess. 1: every frame."""
     refine_iterations: int = 8
     """LM iterations of the second pass (warm-started from the smoothed first pass). (20, 8) instead of
     (25, 10) changes the 16 synthetic + real clips' mean errors by < 0.01 mm and one clip's maximum
@@ -163,6 +167,9 @@ class RetargetConfig:
     """Frames solved together (memory bound: about 2 kB per frame)."""
     cpu_threads: int = 0
     """On the CPU, batches solved side by side in threads (0: one per core; :func:`cpu_threads`)."""
+    loader_workers: int = -1
+    """Processes loading clips and building targets ahead of the solver in a streamed run (-1: by
+    device, :func:`loader_workers`)."""
 
 
 @dataclass
@@ -395,6 +402,11 @@ def _interp_gaps(x: np.ndarray, known: np.ndarray) -> np.ndarray:
     return np.stack([np.interp(t, k, x[k, a]) for a in range(x.shape[1])], axis=-1)
 
 
+def _interp_rows(t: np.ndarray, tk: np.ndarray, xk: np.ndarray) -> np.ndarray:
+    """Rows ``xk`` (K, D) known at ``tk`` (K,) linearly interpolated at ``t`` (T,). Shape: (T, D)."""
+    return np.stack([np.interp(t, tk, xk[:, a]) for a in range(xk.shape[1])], axis=-1)
+
+
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     """[start, end) of every run of True in a 1-D mask."""
     d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
@@ -477,9 +489,28 @@ def _retarget_batch(clips: list[_Clip], model, geoms: quality.RobotGeoms, config
     lo, hi = model.joint_range[:, 0], model.joint_range[:, 1]
     t0 = time.perf_counter()
     solver = ik.PointIK(model, n)
-    rp, rq, q = _solve(
-        solver, arrays, (tgt[:, 0], rq0, qdef), qdef, np.full(model.njoint, config.reg_default), config.iterations
-    )
+    reg0 = np.full(model.njoint, config.reg_default)
+    stride = max(int(config.first_pass_stride), 1)
+    if stride == 1:
+        rp, rq, q = _solve(solver, arrays, (tgt[:, 0], rq0, qdef), qdef, reg0, config.iterations)
+    else:  # the first pass on every stride-th frame (and each clip's last), interpolated in between
+        keys = [np.unique(np.r_[np.arange(s.start, s.stop, stride), s.stop - 1]) for s in sl]
+        k = np.concatenate(keys)
+        sub = {
+            "targets": wp.array(tgt[k].astype(np.float32), dtype=wp.vec3, device=dev),
+            "weights": wp.array(wgt[k].astype(np.float32), device=dev),
+        }
+        rpk, rqk, qk = _solve(ik.PointIK(model, k.size), sub, (tgt[k, 0], rq0[k], qdef[k]), qdef[k], reg0,
+                              config.iterations)  # fmt: skip
+        rp, rq, q = np.empty((n, 3)), np.empty((n, 4)), np.empty((n, model.njoint))
+        at = 0
+        for s, kk in zip(sl, keys, strict=True):
+            m = slice(at, at + kk.size)
+            at += kk.size
+            frames = np.arange(s.start, s.stop)
+            rp[s] = _interp_rows(frames, kk, rpk[m])
+            rq[s] = rot.quat_normalize(_interp_rows(frames, kk, rot.quat_continuous(rqk[m])))
+            q[s] = _interp_rows(frames, kk, qk[m])
     # Ground the targets where the first pass's H1 would go through the floor (e.g. a heel lower
     # than the robot's sole allows): the whole frame's targets move up, smoothly, before the second
     # pass, instead of lifting the solution afterwards (which would leave that lift as error).
@@ -556,9 +587,6 @@ def retarget_motions(
     Returns: the library (None if no clip survived) and the report dict (printable by
     :func:`warploco.imitation.quality.format_table`).
     """
-    from tqdm import tqdm
-
-    from warploco.kernels import fk
     from warploco.warp_setup import resolve_device
 
     device = resolve_device(None if device is None else str(device))
@@ -568,7 +596,7 @@ def retarget_motions(
     if len(fps) != 1:
         raise ValueError(f"retarget_motions: clips must share one frame rate, got {sorted(fps)}")
     skeletons = list(skeletons) if skeletons is not None else [Skeleton.neutral()] * len(motions)
-    model, robot_rest, geoms = _solver_model(config.keypoints, str(device))
+    _, robot_rest, _ = _solver_model(config.keypoints, str(device))
     report = {"device": device, "skipped": [{"source": s, "error": e} for s, e in skipped], "clips": []}
     t_start = time.perf_counter()
     prepared = []
@@ -582,6 +610,23 @@ def retarget_motions(
                 raise
             log.warning("skipping %s: %s", motion.source, exc)
             report["skipped"].append({"source": motion.source, "error": str(exc)})
+    return _retarget_clips(prepared, report, t_start, config=config, device=device, strict=strict, progress=progress)
+
+
+def _retarget_clips(
+    prepared: list[_Clip], report: dict, t_start: float, *, config: RetargetConfig, device: str, strict: bool,
+    progress: bool,
+) -> RetargetResult:  # fmt: skip
+    """IK, metrics and library of clips whose targets are built (:func:`_prepare`); ``report`` gets
+    their rows (and the skipped ones)."""
+    from tqdm import tqdm
+
+    from warploco.kernels import fk
+
+    model, _, geoms = _solver_model(config.keypoints, str(device))
+    fps = {c.motion.fps for c in prepared}
+    if len(fps) > 1:
+        raise ValueError(f"retarget_motions: clips must share one frame rate, got {sorted(fps)}")
     results, ik_s = [], 0.0
     threads = cpu_threads(config, device, len(prepared))
     limit = config.max_batch_frames
@@ -589,7 +634,8 @@ def retarget_motions(
         limit = min(limit, -(-sum(c.motion.num_frames for c in prepared) // threads))
     batches = _batches(prepared, limit)
     with ThreadPoolExecutor(max_workers=max(threads, 1)) as pool:
-        outs = pool.map(lambda b: _retarget_batch(b, model, geoms, config), batches)
+        solve = lambda b: _retarget_batch(b, model, geoms, config)  # noqa: E731
+        outs = pool.map(solve, batches) if threads > 1 else map(solve, batches)  # a GPU: this thread
         for batch, (out, dt) in tqdm(zip(batches, outs, strict=True), total=len(batches), desc="retarget",
                                      unit="batch", disable=len(batches) < 2 or not progress):  # fmt: skip
             ik_s += dt
@@ -630,6 +676,19 @@ def retarget_motions(
     frames = sum(c["frames"] for c in report["clips"])
     report["timing"] = {"frames": frames, "ik_s": ik_s, "total_s": total, "frames_per_s": frames / max(total, 1e-9)}
     return RetargetResult(library=library, report=report)
+
+
+def loader_workers(config: RetargetConfig, device: str) -> int:
+    """Loader processes of :func:`retarget_stream`: ``config.loader_workers``, or by default none on
+    the CPU (its cores run the solver threads) and one per spare core (up to 8) beside a GPU, whose
+    batches would otherwise wait for the loading and target building of the next ones."""
+    import os
+
+    if config.loader_workers >= 0:
+        return config.loader_workers
+    if str(device).startswith("cpu"):
+        return 0
+    return max(0, min(8, len(os.sched_getaffinity(0)) - 1))
 
 
 def cpu_threads(config: RetargetConfig, device: str, nclips: int) -> int:
@@ -710,6 +769,17 @@ def load_motion_file(
     clip = amass.load_clip(p, fps=fps, root=amass_root)
     skel = smpl.Skeleton.from_body_model(body_model, clip.betas) if body_model else smpl.Skeleton.neutral()
     return smpl.motion_from_clip(clip, skel), skel, {"format": clip.format, "rig": "smpl"}
+
+
+def _load_prepared(path, amass_root, body_model, fps, rig, robot_rest, config) -> tuple[str, object]:
+    """Loader worker of :func:`retarget_stream`: ``("ok", prepared clip)`` or ``("error", message)``."""
+    try:
+        motion, skel, meta = load_motion_file(path, amass_root=amass_root, body_model=body_model, fps=fps, rig=rig)
+        clip = _prepare(motion, skel, robot_rest, config)
+        clip.info = dict(meta)
+        return "ok", clip
+    except Exception as exc:  # reported by the caller, which names the file
+        return "error", str(exc)
 
 
 def _check_loaders(body_model, rig):
@@ -821,6 +891,7 @@ def retarget_stream(
     rig: str | Path | None = None,
     resume: bool = True,
     progress: bool = True,
+    workers: int | None = None,
 ) -> StreamResult:
     """Retarget many clip files into the motion library ``out`` (.npz) and its report, streaming.
 
@@ -833,6 +904,8 @@ def retarget_stream(
     stopped: clips already in the manifest (done or failed) are not redone, provided the settings
     match. At the end the shards are merged into ``out`` member by member (one shard's field in
     memory at a time) and the parts folder is removed. A tqdm bar shows clips and frames/s.
+    ``workers`` processes load clips and build their targets ahead of the solver (default:
+    :func:`loader_workers`; 0: in this process).
 
     Raises:
         ValueError: empty ``paths``, a bad body model / rig file, or a manifest written with other
@@ -885,10 +958,9 @@ def retarget_stream(
     def flush():
         nonlocal batch, batch_frames, batch_paths, failed_now, load_failed, frames_done, ik_s
         if batch:
-            res = retarget_motions(
-                [b[0] for b in batch], skeletons=[b[1] for b in batch], config=config, device=device,
-                strict=strict, clip_info=[b[2] for b in batch], progress=False,
-            )  # fmt: skip
+            rep = {"device": device, "skipped": [], "clips": []}
+            res = _retarget_clips(batch, rep, time.perf_counter(), config=config, device=device, strict=strict,
+                                  progress=False)  # fmt: skip
             n = len(manifest["shards"])
             shard = work / f"shard_{n:05d}.npz"
             if res.library is not None:
@@ -905,23 +977,49 @@ def retarget_stream(
         bar.set_postfix_str(f"{frames_done / max(dt, 1e-9):,.0f} frames/s, {len(manifest['failed'])} failed")
         batch, batch_frames, batch_paths, failed_now, load_failed = [], 0, [], [], 0
 
+    _, robot_rest, _ = _solver_model(config.keypoints, str(device))
+    args = (amass_root, body_model, fps, rig, robot_rest, config)
+    workers = loader_workers(config, device) if workers is None else workers
+    pool = None
+    if workers > 0 and len(todo) > 1:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+
+    def loaded():
+        """(path, ("ok", clip) | ("error", msg)) in order, at most max(16 per worker, 64) clips loaded ahead."""
+        if pool is None:
+            for p in todo:
+                yield p, _load_prepared(p, *args)
+            return
+        from collections import deque
+
+        ahead = deque()
+        it = iter(todo)
+        for p in it:
+            ahead.append((p, pool.submit(_load_prepared, p, *args)))
+            if len(ahead) >= max(16 * workers, 64):
+                q, f = ahead.popleft()
+                yield q, f.result()
+        while ahead:
+            q, f = ahead.popleft()
+            yield q, f.result()
+
     try:
-        for p in todo:
-            try:
-                motion, skel, meta = load_motion_file(p, amass_root=amass_root, body_model=body_model, fps=fps,
-                                                      rig=rig)  # fmt: skip
-            except Exception as exc:
+        for p, (status, item) in loaded():
+            if status == "error":
                 if strict:
-                    raise
-                log.warning("skipping %s", exc)
-                failed_now.append({"source": str(p), "error": str(exc)})
+                    raise ValueError(item)
+                log.warning("skipping %s", item)
+                failed_now.append({"source": str(p), "error": item})
                 load_failed += 1
                 continue
-            if batch and batch_frames + motion.num_frames > config.max_batch_frames:
+            if batch and batch_frames + item.motion.num_frames > config.max_batch_frames:
                 flush()
-            batch.append((motion, skel, meta))
+            batch.append(item)
             batch_paths.append(p)
-            batch_frames += motion.num_frames
+            batch_frames += item.motion.num_frames
         flush()
     except BaseException:
         if not manifest["done"] and not manifest["failed"]:  # nothing to resume from: leave nothing behind
@@ -929,6 +1027,8 @@ def retarget_stream(
         raise
     finally:
         bar.close()
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
     wall = time.perf_counter() - t0
     report = merge_shards([work / s for s in manifest["shards"]], out, failed=manifest["failed"])
     report["timing"] = {
