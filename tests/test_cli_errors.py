@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from test_export_rollout import stepped_rollout
 
+from warploco.assets import ASSET_DIR
 from warploco.export import rollout as ro
 
 
@@ -45,6 +46,11 @@ def _cases(d):
         (["video", str(d / "good.npz"), "--out", str(d / "o.mp4"), "--width", "15"], "video width 15"),
         (["export-policy", "--checkpoint", str(d / "junk.pt"), "--out", str(d / "p.onnx")], "not a torch checkpoint"),
         (["export-policy", "--checkpoint", str(d / "none.pt"), "--out", str(d / "p.onnx")], "none.pt: no such"),
+        # output paths are checked before the work (issue 22)
+        (["export-usd", str(d / "good.npz"), "--out", str(ASSET_DIR / "h1.usda")], "inside the committed assets"),
+        (["video", str(d / "good.npz"), "--out", str(d)], "is a folder, expected a file"),
+        (["pretrain", "--motions", str(d / "good.npz"), "--out", f"{f}/actor.pt"], "plain_file is not a folder"),
+        (["train", "--num-envs", "100000000", "--out", str(d / "huge")], "--num-envs 100000000: needs about"),
     ]
 
 

@@ -34,7 +34,9 @@ def export_usd(
         flatten: Copy the robot asset into the stage instead of referencing assets/h1_usd/h1.usda.
     """
     from warploco.export import usd
+    from warploco.rl.resources import check_output_file
 
+    check_output_file(out)  # not a folder, not the committed robot asset the stage references, writable
     path = usd.export_usd(rollout, out, envs=list(envs) or None, cfg=usd.UsdExportCfg(spacing=spacing, flatten=flatten))
     log.info("wrote %s (%s); open it with `usdview %s`", path, _size(path), path)
 
@@ -60,7 +62,9 @@ def video(
         shadows: Draw shadows (about 3x slower with software OpenGL).
     """
     from warploco.export import video as _video
+    from warploco.rl.resources import check_output_file
 
+    check_output_file(out)  # before the GL backend is looked for: a bad path is not an EGL problem
     cfg = _video.VideoCfg(env=env, width=width, height=height, stride=stride, shadows=shadows)
     try:
         path = _video.render_video(rollout, out, cfg=cfg)
@@ -86,7 +90,12 @@ def export_policy(
         sidecar: JSON sidecar (default: OUT with suffix .json).
     """
     from warploco.export import policy
+    from warploco.rl.resources import check_output_file
 
+    check_output_file(out)
+    for flag, p in (("--torchscript", torchscript), ("--sidecar", sidecar)):
+        if p is not None:
+            check_output_file(p, what=flag)
     written = policy.export_policy(checkpoint, out, torchscript=torchscript, sidecar=sidecar)
     for path, how in zip(
         written.paths(),

@@ -26,7 +26,7 @@ def train(
 
     Args:
         preset: `tiny` (CPU smoke size), `paper` (eq. 4 + shaping, motion prior; one GPU) or `eq4`
-            (default: the run's with --resume, else `tiny`).
+            (default: the run's with --resume, the one whose network --init's actor has, else `tiny`).
         out: Run folder (default runs/train/<preset>-s<seed>).
         motions: Motion library .npz (`warploco retarget`); `paper`/`eq4` need one for the prior
             (default with --resume: the run's, checked against its recorded sha256).
@@ -62,6 +62,10 @@ def train(
             max_steps = max_steps or run["max_env_steps"]
             if motions is None and run["motions"] is not None:
                 motions = Path(run["motions"]["path"])
+    if preset is None and init is not None:  # the network the actor was pretrained for
+        preset = _train.preset_for_init(init)
+        if preset is not None:
+            log.info("--init %s: an actor of the %s preset's network; training --preset %s", init, preset, preset)
     preset = preset or "tiny"
     seed = 0 if seed is None else seed
     cfg = presets.get_preset(preset)
@@ -113,6 +117,8 @@ def train(
     )
     if r.stopped:
         print(f"stopped early: {r.stopped}; continue with `warploco train --resume {run_dir}`")
+        if r.stopped.startswith("interrupted"):
+            raise SystemExit(130)
 
 
 def eval(  # noqa: A001 (the subcommand's name)

@@ -704,6 +704,28 @@ def train(
     return result
 
 
+def _policy_dims(d: dict) -> tuple:
+    return (list(d.get("actor_hidden_dims", [])), d.get("activation"))
+
+
+def preset_for_init(init: Path) -> str | None:
+    """The preset whose actor network a pretrained ``actor.pt`` has (``tiny`` first), or None (an
+    unreadable file: :func:`check_init_file` names the problem)."""
+    from warploco.imitation import pretrain as P
+    from warploco.rl import presets
+
+    try:
+        theirs = P.load_actor_checkpoint(init).get("policy_cfg", {})
+    except (ValueError, OSError):
+        return None
+    fits = [
+        n
+        for n in presets.PRESETS
+        if _policy_dims(dataclasses.asdict(presets.get_preset(n).runner.policy)) == _policy_dims(theirs)
+    ]
+    return fits[0] if fits else None
+
+
 def check_init_file(init: Path, cfg: TrainCfg) -> None:
     """Refuse an ``--init`` file that is not a pretrained actor for ``cfg``'s network, before anything is
     built: a PPO checkpoint, or an actor of other sizes (naming the preset that fits)."""
@@ -729,7 +751,7 @@ def check_init_file(init: Path, cfg: TrainCfg) -> None:
             f"--init {init}: not a pretrained actor (expected `warploco pretrain --out actor.pt`'s file)"
         ) from None
     theirs = ck.get("policy_cfg", {})
-    dims = lambda d: (list(d.get("actor_hidden_dims", [])), d.get("activation"))  # noqa: E731
+    dims = _policy_dims
     mine = dataclasses.asdict(cfg.runner.policy)
     if dims(theirs) != dims(mine):
         fits = [
