@@ -95,6 +95,12 @@ def library_metrics(lib) -> list[dict]:
     return rows
 
 
+def cpu_seconds() -> float:
+    """User + system CPU seconds of this process and its finished children (loader workers)."""
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: kB
 
@@ -178,11 +184,13 @@ def main(argv=None) -> int:
         wp.synchronize_device(device)
     retarget._solver_model(cfg.keypoints, str(device))  # compile / load the kernels outside the clock
     rss0 = peak_rss_mb()
+    cpu0 = cpu_seconds()
     t1 = time.perf_counter()
     run = retarget.retarget_stream(
         paths, out=lib_path, amass_root=args.out / "clips", config=cfg, device=device, fps=args.fps, progress=True
     )
     wall = time.perf_counter() - t1
+    cpu_s = cpu_seconds() - cpu0
     report = run.report
     gpu_peak = None
     if str(device).startswith("cuda"):
@@ -209,6 +217,8 @@ def main(argv=None) -> int:
         "source_frames": src_frames,
         "wall_s": wall,
         "frames_per_s": frames / wall,
+        "cpu_s": cpu_s,
+        "frames_per_cpu_s": frames / max(cpu_s, 1e-9),
         "timing": report["timing"],
         "generate_s": gen_s,
         "peak_rss_mb": peak_rss_mb(),
@@ -243,7 +253,8 @@ def main(argv=None) -> int:
     print(
         f"{device} {cards}: {frames} frames / {wall:.2f} s = {frames / wall:,.0f} frames/s in one run"
         f" (loading, targets, IK, shards and merge; compile excluded; IK {report['timing']['ik_s']:.2f} s),"
-        f" peak RSS {summary['peak_rss_mb']:.0f} MiB{gpu}, load avg {summary['load'][0]:.2f} on {summary['cpus']} CPUs"
+        f" peak RSS {summary['peak_rss_mb']:.0f} MiB{gpu}, load avg {summary['load'][0]:.2f} on {summary['cpus']} CPUs;"
+        f" {cpu_s:.1f} CPU s = {frames / max(cpu_s, 1e-9):,.0f} frames per CPU second"
     )
     return 0 if not summary["skipped"] else 2
 

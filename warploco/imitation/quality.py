@@ -1,9 +1,10 @@
 """Retargeting quality: the per-clip numbers of the report (issue 4 acceptance), the stance criterion
 they are measured on, and the table that prints them.
 
-**Stance frames are the source human's.** A foot is in stance on a frame when its SMPL ball-of-foot
-joint (:data:`SOURCE_FOOT_JOINTS`) is less than :data:`STANCE_HEIGHT` above its lowest position in
-the clip and slower than :data:`STANCE_SPEED` horizontally (:func:`stance_mask`, :func:`source_stance`).
+**Stance frames are the source human's.** A foot's contact starts on a frame where its SMPL ball-of-foot
+joint (:data:`SOURCE_FOOT_JOINTS`) is less than :data:`STANCE_HEIGHT` above its floor level and
+slower than :data:`STANCE_SPEED` horizontally, and lasts while it stays below :data:`STANCE_HOLD_HEIGHT`
+and :data:`STANCE_HOLD_SPEED` (hysteresis per foot, :func:`stance_mask`, :func:`source_stance`).
 The retargeter plants the robot's balls of the feet on exactly these frames (``retarget.build_targets``)
 and the foot skate below is measured on them (:func:`foot_contacts`). A stance detected on the
 robot's own feet would be circular: a robot foot sliding faster than ``STANCE_SPEED`` would never
@@ -45,6 +46,16 @@ Metrics of one clip (:func:`clip_metrics`):
   do better). Here the stance comes from the very points measured, so it is below ``STANCE_SPEED``
   by construction; a generator's planting is tested independently (``tests/test_synthetic.py``).
 - ``penetration`` [m]: depth of the lowest robot geom point below the floor z = 0 (:class:`RobotGeoms`).
+- ``jerk`` / ``jerk_30hz`` [rad/s^3]: mean absolute joint jerk at the output rate and after linear
+  resampling to :data:`JERK_RATE` (30 Hz, the rate of the public H1 retarget it is compared with,
+  :func:`joint_jerk`); ``point_jerk_30hz`` / ``source_point_jerk_30hz`` [m/s^3]: the same for the
+  robot's key points and for the scaled human joints (the source's own jerk, which a faithful
+  retarget keeps: the parameter-free baseline of the jerk columns).
+- ``skate_floor_mean`` / ``_median`` [m/s], ``skate_share_0p5`` / ``_1p0``: the near-floor foot skate
+  (:func:`near_floor_skate`): speed of the robot's foot points over pairs of frames on which they
+  are less than :data:`NEAR_FLOOR` above the ground, whatever the source did, and the share of those
+  frames faster than 0.5 / 1 m/s; ``source_skate_floor_*``: the same on the source's balls of the
+  feet above their floor level (the baseline).
 
 Speeds are central differences (one-sided at the clip ends) of the horizontal positions, except the
 foot skate, which uses the displacement between consecutive contact frames (:func:`foot_skate`).

@@ -11,22 +11,35 @@ Pipeline, batched over every frame of every clip at once:
    key point is its parent's target plus the robot rest bone rotated by the human joint that
    orients it (e.g. knee = hip + R_hip(t) (robot thigh)); the pelvis target is the human pelvis
    path scaled by ``s``. The targets are thus the human motion re-posed on the robot's proportions.
+   The H1 has only a torso yaw joint: the human trunk's lean (the swing of spine3 over the pelvis)
+   goes to the robot's pelvis orientation (:func:`trunk_pelvis_rotation`), so the shoulders hang
+   where the human's are and the hips' pitch / roll keep the legs on the human's.
 2. **Contacts and grounding.** Stance frames of each foot are the source's (the SMPL ball of the
-   foot low and slow, :func:`warploco.imitation.quality.source_stance`). Targets are shifted
+   foot low and slow, with hysteresis per foot: a contact starts low and slow and lasts while the
+   ball stays below a looser height and speed, :func:`warploco.imitation.quality.source_stance`);
+   off stance the foot's targets are raised to the source ball's clearance above its floor
+   (:func:`_lift_swing_feet`). Targets are shifted
    vertically so the stance balls (the H1's toe-capsule axis, its pivot in heel rise) lie on the
    ground (at the capsule radius); during each stance the ball target is locked at its mean
    ground position and weighted up. The lock's correction moves the whole body (the stance feet's
    mean) and the foot's own points (the rest), interpolated across swings, so no target jumps.
 3. **IK.** :class:`warploco.kernels.ik.PointIK` (Warp Levenberg-Marquardt, analytic Jacobian, hard
-   joint limits) solves all frames in parallel from a per-frame guess (root from the human pelvis
-   pose, joints at the default pose, a weak pull toward it). The solution is smoothed in time
-   (Gaussian, ``smooth_sigma`` frames) and a second IK pass starts from the smoothed trajectory,
-   regularised toward it: every frame is warm-started from its neighbours without serialising
-   the frames (which would forfeit the GPU's parallelism).
+   joint limits) solves every 4th frame (``first_pass_stride``) in parallel from a per-frame guess
+   (root from the human pelvis pose, joints at the default pose, a weak pull toward it), the frames
+   between are interpolated. The solution is smoothed in time (Gaussian, ``smooth_sigma`` frames)
+   and a second IK pass over all frames starts from the smoothed trajectory, regularised toward it:
+   every frame is warm-started from its neighbours without serialising the frames (which would
+   forfeit the GPU's parallelism). The jerk term: ``polish_passes`` more rounds of smoothing
+   (``polish_sigma``) and IK pulled toward the smooth path (``polish_reg``), so that joints the key
+   points leave free (a straight arm's yaw) and the contact transitions follow a smooth path while
+   the stance locks (weighted up) and the hard limits hold.
 4. **Post.** Frames whose lowest geom point is below the floor are lifted (smoothly); quality is
    measured (:func:`warploco.imitation.quality.clip_metrics`: key-point errors to the targets and to
    the scaled human joints, limits, foot skate on the source's stance frames, penetration) and the
    library is built with velocities by finite differences.
+
+:func:`retarget_stream` (`warploco retarget`) runs this over thousands of files in batches of
+``max_batch_frames`` with shards, a manifest (resume) and bad clips reported by name.
 """
 
 from __future__ import annotations
@@ -118,10 +131,11 @@ class RetargetConfig:
     """The first pass solves every ``first_pass_stride``-th frame (and each clip's last) from the
     default pose and interpolates the frames between; the second pass then solves every frame from
     that (smoothed) guess. 1: every frame."""
-    refine_iterations: int = 8
-    """LM iterations of the second pass (warm-started from the smoothed first pass). (20, 8) instead of
-    (25, 10) changes the 16 synthetic + real clips' mean errors by < 0.01 mm and one clip's maximum
-    key-point error by 3 mm, and is 8 % faster."""
+    refine_iterations: int = 5
+    """LM iterations of the second pass (warm-started from the smoothed first pass). With the first
+    pass on every 4th frame and 3 polish iterations, (5, 3) gives the same per-clip report as (8, 4)
+    on the 4 real + 14 synthetic clips (key points to 0.01 cm, joint jerk to 5 rad/s^3) in about 15 %
+    fewer CPU seconds (issue 21)."""
     reg_default: float = 1.0e-4
     """First pass: pull toward the default pose [1/rad^2] (resolves redundancy, e.g. a straight arm's yaw)."""
     reg_smooth: float = 1.0e-2
@@ -151,7 +165,7 @@ class RetargetConfig:
     """Gaussian smoothing of the polish passes [frames at the output rate]."""
     polish_reg: float = 0.2
     """Pull toward the smoothed trajectory in the polish passes [1/rad^2]."""
-    polish_iterations: int = 4
+    polish_iterations: int = 3
     """LM iterations per polish pass."""
     stance_lock_z: float = 1.0
     """Share of the vertical stance lock (ball to the ground) applied."""
