@@ -35,6 +35,7 @@ def main() -> None:
     p.add_argument("--resume-from", type=Path, default=None)
     p.add_argument("--bench-collisions", action="store_true")
     p.add_argument("--eval-envs", type=int, default=1152)
+    p.add_argument("--eval-every", type=float, default=10e6, help="env steps between periodic evaluations (0: none)")
     p.add_argument("--device", default="cuda:0")
     a = p.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -84,6 +85,24 @@ def main() -> None:
         if csv_src.exists():
             shutil.copy(csv_src, a.run / "train.csv")
         resume = True
+    on_update = []
+    periodic = None
+    if a.eval_every > 0:
+        from warploco.imitation.motion_lib import MotionLibrary
+        from warploco.rl.periodic_eval import PeriodicEval
+
+        periodic = PeriodicEval(
+            every=int(a.eval_every),
+            env_cfg=cfg.env,
+            runner_cfg=cfg.runner,
+            train_seed=a.seed,
+            out_csv=a.run / "eval_periodic.csv",
+            num_envs=a.eval_envs,
+            horizon_s=cfg.env.terminations.episode_length_s,
+            device=a.device,
+            motion_lib=MotionLibrary.load(a.motions) if a.motions is not None else None,
+        )
+        on_update.append(periodic)
     remaining = a.time_limit_s - (time.perf_counter() - t0)
     res = tr.train(
         cfg,
@@ -94,6 +113,7 @@ def main() -> None:
         device=a.device,
         seed=a.seed,
         time_limit_s=max(remaining, 1.0),
+        on_update=on_update,
     )
     summary["train"] = {
         "iterations": res.iterations,
@@ -104,20 +124,28 @@ def main() -> None:
         "learn_s": res.learn_s,
     }
     ck.strip_env_state(res.checkpoint, a.out / "checkpoint.pt")
-    for name in ("train.csv", "config.json"):
+    if periodic is not None:
+        from warploco.rl.periodic_eval import steps_to_gate
+
+        summary["periodic_eval"] = {
+            "every_env_steps": int(a.eval_every),
+            "eval_s_total": periodic.eval_s,
+            "steps_to_gate": steps_to_gate(periodic.rows),
+        }
+    for name in ("train.csv", "config.json", "run.json", "eval_periodic.csv"):
         if (a.run / name).exists():
             shutil.copy(a.run / name, a.out / name)
-    e = ev.evaluate(
+    e = ev.evaluate(  # the held-out eval seed (derived from the training seed)
         res.checkpoint,
         num_envs=a.eval_envs,
-        seed=a.seed,
         device=a.device,
         motions=a.motions,
-        out_csv=a.out / "eval.csv",
+        out_csv=a.out / "eval_warp.csv",
+        out_json=a.out / "eval_warp.json",
     )
-    summary["eval"] = {"walks_on_command": e.walks_on_command, "table": e.table, "horizon_s": e.horizon_s}
+    summary["eval"] = {"strict_gate": e.gate.summary(), "walks_on_command_warp": e.walks_on_command, "seed": e.seed}
     summary["job_wall_s"] = time.perf_counter() - t0
-    (a.out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
+    (a.out / "summary.json").write_text(json.dumps(_strict(summary), indent=2, default=float, allow_nan=False))
     print(f"\n=== {card}: {a.preset} seed {a.seed} ===")
     if "bench_env_steps_per_s" in summary:
         print(
@@ -131,7 +159,22 @@ def main() -> None:
         f"(collect {t['collect_s']:.0f} s, update {t['learn_s']:.0f} s)"
     )
     print(ev.format_table(e.table))
-    print(f"walks on command: {e.walks_on_command}   job {summary['job_wall_s']:.0f} s")
+    if periodic is not None:
+        print(f"steps to gate: {summary['periodic_eval']['steps_to_gate']}")
+    print(f"{e.gate.summary()} (warp engine, eval seed {e.seed})   job {summary['job_wall_s']:.0f} s")
+
+
+def _strict(x):
+    """NaN / inf -> None, recursively (strict JSON)."""
+    import math
+
+    if isinstance(x, dict):
+        return {k: _strict(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_strict(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
 
 
 if __name__ == "__main__":

@@ -33,7 +33,9 @@ def tiny():
 def test_periodic_eval_schedule_and_repeatability(tiny, tmp_path):
     cfg, actor = tiny
     out = tmp_path / "eval_periodic.csv"
-    p = pe.PeriodicEval(every=1000, env_cfg=cfg.env, train_seed=3, out_csv=out, num_envs=6, horizon_s=0.4)
+    p = pe.PeriodicEval(
+        every=1000, env_cfg=cfg.env, runner_cfg=cfg.runner, train_seed=3, out_csv=out, num_envs=6, horizon_s=0.4
+    )
     runner = SimpleNamespace(updates=0, _learn_end=10, alg=SimpleNamespace(get_policy=lambda: actor))
     for u, steps in ((1, 400), (2, 800), (3, 1200), (4, 1600), (5, 2100)):
         runner.updates = u
@@ -50,10 +52,12 @@ def test_periodic_eval_schedule_and_repeatability(tiny, tmp_path):
     with open(out, newline="") as f:
         rows = list(csv.DictReader(f))
     assert [int(r["env_steps"]) for r in rows] == [1200, 2100, 2300] and list(rows[0]) == list(pe.COLUMNS)
-    again = pe.PeriodicEval(every=1000, env_cfg=cfg.env, train_seed=3, out_csv=out, num_envs=6, horizon_s=0.4)
+    again = pe.PeriodicEval(
+        every=1000, env_cfg=cfg.env, runner_cfg=cfg.runner, train_seed=3, out_csv=out, num_envs=6, horizon_s=0.4
+    )
     assert len(again.rows) == 3 and again._next == 3000  # a resumed run continues the grid
 
 
 def test_bad_arguments():
     with pytest.raises(ValueError, match="eval-every"):
-        pe.PeriodicEval(every=0, env_cfg=None, train_seed=0, out_csv=None)
+        pe.PeriodicEval(every=0, env_cfg=None, runner_cfg=None, train_seed=0, out_csv=None)

@@ -59,6 +59,7 @@ class PeriodicEval:
         *,
         every: int,
         env_cfg,
+        runner_cfg,
         train_seed: int,
         out_csv: Path | None,
         num_envs: int = 1152,
@@ -76,6 +77,7 @@ class PeriodicEval:
 
         self.every = int(every)
         self.env_cfg = copy.deepcopy(env_cfg)
+        self.runner_cfg = runner_cfg
         self.seed = ev.eval_seed_for(train_seed)
         self.out_csv = Path(out_csv) if out_csv is not None else None
         self.num_envs, self.horizon_s, self.device = int(num_envs), float(horizon_s), device
@@ -118,7 +120,11 @@ class PeriodicEval:
             self._env = ev.make_eval_env(self.env_cfg, self.num_envs, horizon, self.seed, self.device, self.motion_lib)
             targets = ev.reach_targets(self.num_reach_targets, self.seed)
             self._schedule = ev.build_schedule(self.num_envs, horizon, dt, self.seed, targets)
-        actor = copy.deepcopy(policy).eval()
+        from warploco.rl.checkpoint import make_actor
+
+        actor = make_actor(self.runner_cfg, device=str(self._env.torch_device))  # a side copy
+        actor.load_state_dict(policy.state_dict())
+        actor.eval()
         for p in actor.parameters():
             p.requires_grad_(False)
         self._env.reset(seed=self.seed)
