@@ -232,9 +232,16 @@ class DeployedPolicy:
         spec = policy_spec(ckpt, motions=motions)
 
         def act(obs: np.ndarray) -> np.ndarray:
-            with torch.inference_mode():
-                td = TensorDict({"policy": torch.from_numpy(obs)}, batch_size=[obs.shape[0]])
-                return actor(td).numpy()
+            # one torch thread, as the ONNX session (a batch of <= 1000 small rows: threads only contend;
+            # measured 0.8 ms vs 33 ms per call on 2 busy cores); the caller's setting is restored
+            threads = torch.get_num_threads()
+            torch.set_num_threads(1)
+            try:
+                with torch.inference_mode():
+                    td = TensorDict({"policy": torch.from_numpy(obs)}, batch_size=[obs.shape[0]])
+                    return actor(td).numpy()
+            finally:
+                torch.set_num_threads(threads)
 
         return cls(spec, act, source=Path(path), kind="checkpoint")
 

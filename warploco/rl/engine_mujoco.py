@@ -267,14 +267,16 @@ class _Ids:
         )
 
 
-def state_quantities(m: mujoco.MjModel, datas: list[mujoco.MjData], *, contact_max_dist: float = 0.0) -> dict:
+def state_quantities(
+    m: mujoco.MjModel, datas: list[mujoco.MjData], *, contact_max_dist: float = 0.0, ids: _Ids | None = None
+) -> dict:
     """What :func:`rollout` records of each env's current state (kinematics, com_pos and com_vel done).
 
     Returns arrays over the envs: ``base_lin_vel_h`` (E, 3), ``yaw_rate`` (E,), ``base_vel`` (E, 3) =
     (vx_h, vy_h, yaw rate), ``ee_pos_h`` (E, 4, 3) (left/right hand, left/right foot), ``hand_pos`` (E, 6),
     ``foot_vel_w`` (E, 2, 3), ``foot_contact`` (E, 2) bool, ``foot_slip`` (E,) (NaN: no foot down).
     """
-    ids = _Ids.of(m)
+    ids = ids or _Ids.of(m)
     qpos = np.stack([d.qpos for d in datas])
     qvel = np.stack([d.qvel for d in datas])
     q = _unit_quat(qpos)
@@ -288,11 +290,13 @@ def state_quantities(m: mujoco.MjModel, datas: list[mujoco.MjData], *, contact_m
     foot_vel = cvel[..., 3:] + np.cross(cvel[..., :3], p[:, 2:4] - com[:, None])
     contact = np.zeros((len(datas), 2), bool)
     for e, d in enumerate(datas):
-        for c in d.contact[: d.ncon] if d.ncon else ():
-            g1, g2 = int(c.geom1), int(c.geom2)
-            other = g2 if g1 == ids.floor else g1 if g2 == ids.floor else -1
-            if other >= 0 and ids.geom_foot[other] >= 0 and c.dist < contact_max_dist:
-                contact[e, ids.geom_foot[other]] = True
+        if not d.ncon:
+            continue
+        g = d.contact.geom[: d.ncon]
+        near = d.contact.dist[: d.ncon] < contact_max_dist
+        other = np.where(g[:, 0] == ids.floor, g[:, 1], np.where(g[:, 1] == ids.floor, g[:, 0], -1))
+        foot = np.where(other >= 0, ids.geom_foot[np.maximum(other, 0)], -1)
+        contact[e, foot[(foot >= 0) & near]] = True
     speed = np.linalg.norm(foot_vel[..., :2], axis=-1)
     n = contact.sum(1)
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -318,10 +322,12 @@ def _training_entry(spec: PolicySpec, key: str, default):
     return t.get(key, default)
 
 
-def initial_state(m: mujoco.MjModel, d: mujoco.MjData, rng: np.random.Generator, resets: dict) -> None:
+def initial_state(
+    m: mujoco.MjModel, d: mujoco.MjData, rng: np.random.Generator, resets: dict, ids: _Ids | None = None
+) -> None:
     """Write one env's initial state into ``d`` (the default-pose branch of ``kernels/resets.py``; see the
     module docstring for what differs), then ``mj_forward``."""
-    ids = _Ids.of(m)
+    ids = ids or _Ids.of(m)
     mujoco.mj_resetDataKeyframe(m, d, m.key("stand").id)
     lo, hi = robot_mod.H1.joint_array("range").T
     yaw = rng.uniform(-math.pi, math.pi) if resets.get("random_yaw", True) else 0.0
@@ -349,6 +355,7 @@ def rollout(
     seed: int,
     model: mujoco.MjModel | None = None,
     perturb: Perturbation | None = None,
+    resets: dict | None = None,
 ) -> dict[str, np.ndarray]:
     """Run ``policy`` on the goals ``command`` in C MuJoCo, one MjData per env (module docstring).
 
@@ -359,6 +366,8 @@ def rollout(
         seed: Seed of the initial states.
         model: The MjModel to use (default: :func:`model_for` the sidecar). Not modified.
         perturb: Robustness perturbations (default: none).
+        resets: Initial-state distribution overriding the sidecar's ``training.resets`` (same keys,
+            e.g. ``joint_pos_noise_rad = 0`` for the exact standing pose).
 
     Returns: ``base_vel`` (T, E, 3), ``hand_pos`` (T, E, 6), ``foot_slip`` (T, E), ``action_rate`` (T, E),
     ``prior`` (T, E) NaN, ``fell`` (T, E) bool, with :class:`warploco.rl.gate.Trace`'s semantics;
@@ -385,12 +394,12 @@ def rollout(
     min_h = float(falls.get("min_base_height_m", 0.55))
     cos_tilt = math.cos(float(falls.get("max_tilt_rad", 1.0)))
     contact_max_dist = float(_training_entry(spec, "foot_contact_max_dist_m", 0.0))
-    resets = _training_entry(spec, "resets", {})
+    resets = {**_training_entry(spec, "resets", {}), **(resets or {})}
 
     rng = np.random.default_rng(seed)
     datas = [mujoco.MjData(m) for _ in range(E)]
     for d in datas:
-        initial_state(m, d, rng, resets)
+        initial_state(m, d, rng, resets, ids)
     noise_rng = np.random.default_rng(perturb.noise_seed)
 
     na = spec.action_dim
@@ -399,6 +408,7 @@ def rollout(
     lim = np.asarray(spec.torque_limit)
     scale, clip = float(spec.action_scale), float(spec.action_clip)
     k_lat = int(perturb.latency_steps)
+    qadr, dadr = ids.qadr, ids.dadr
 
     out = {
         "base_vel": np.full((T, E, 3), np.nan),
@@ -449,14 +459,16 @@ def rollout(
                 if push:
                     y = _yaw(quat[j])
                     d.xfrc_applied[ids.pelvis, :3] = perturb.push_force * np.array([-math.sin(y), math.cos(y), 0.0])
+            tgt, qp, qv, ctrl = target[j], d.qpos, d.qvel, d.ctrl
             for _ in range(spec.decimation):
-                tau = kp * (target[j] - d.qpos[ids.qadr]) - kd * d.qvel[ids.dadr]
-                d.ctrl[:] = np.clip(np.where(np.isfinite(tau), tau, 0.0), -lim, lim)
+                tau = kp * (tgt - qp[qadr]) - kd * qv[dadr]
+                tau[~np.isfinite(tau)] = 0.0
+                np.clip(tau, -lim, lim, out=ctrl)
                 mujoco.mj_step(m, d)
             mujoco.mj_kinematics(m, d)
             mujoco.mj_comPos(m, d)
             mujoco.mj_comVel(m, d)
-        qs = state_quantities(m, live, contact_max_dist=contact_max_dist)
+        qs = state_quantities(m, live, contact_max_dist=contact_max_dist, ids=ids)
         out["base_vel"][t, idx] = qs["base_vel"]
         out["hand_pos"][t, idx] = qs["hand_pos"]
         out["foot_slip"][t, idx] = qs["foot_slip"]
