@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import logging
 from pathlib import Path
 
@@ -21,6 +20,8 @@ def train(
     device: str | None = None,
     time_limit_s: float | None = None,
     nproc: int = 1,
+    eval_every: float | None = None,
+    eval_envs: int = 1152,
 ) -> None:
     """Train a policy with PPO (rsl-rl) on the batched H1 env; writes checkpoints, train.csv, TensorBoard logs.
 
@@ -41,6 +42,9 @@ def train(
         time_limit_s: Stop with a checkpoint once this much wall time has passed (a job of a chain).
         nproc: Processes to train on (data-parallel PPO): spawns `torchrun --standalone --nproc_per_node=NPROC`;
             each rank steps num_envs / nproc envs on its own GPU (cuda:LOCAL_RANK), or the CPU with `--device cpu`.
+        eval_every: Evaluate the policy on the strict gate (held-out seed) every this many env steps and
+            at the end: RUN/eval_periodic.csv; steps-to-gate = the first pass confirmed by the next one.
+        eval_envs: Envs of the periodic evaluation (>= 240 for the fall bound to be able to pass).
     """
     from warploco.rl import distributed as wl_dist
     from warploco.rl import presets
@@ -83,11 +87,31 @@ def train(
         if nproc < 1 or rank is not None:
             raise ValueError(f"--nproc {nproc}: expected >= 1, and no --nproc inside torchrun (it sets the ranks)")
         wl_dist.split_envs(cfg.num_envs, nproc)  # the error before any process starts
+        if eval_every is not None:
+            raise ValueError("--eval-every with --nproc: periodic evaluation runs in one process only (for now)")
         args = dict(preset=preset, out=run_dir if resume is None else None, motions=motions, init=init, resume=resume)
         args.update(seed=seed, num_envs=num_envs, max_steps=max_steps, device=device, time_limit_s=time_limit_s)
         wl_dist.spawn_train(nproc, args)
         return
     dev = wl_dist.rank_device(device, rank) if rank is not None else resolve_device(device)
+    on_update = []
+    if eval_every is not None and (rank is None or rank.is_main):
+        from warploco.imitation.motion_lib import MotionLibrary
+        from warploco.rl.periodic_eval import PeriodicEval
+
+        on_update.append(
+            PeriodicEval(
+                every=int(eval_every),
+                env_cfg=cfg.env,
+                runner_cfg=cfg.runner,
+                train_seed=seed,
+                out_csv=Path(run_dir) / "eval_periodic.csv",
+                num_envs=eval_envs,
+                horizon_s=cfg.env.terminations.episode_length_s,
+                device=dev,
+                motion_lib=MotionLibrary.load(motions) if motions is not None else None,
+            )
+        )
     log.info(
         "train: preset %s, %d envs, budget %d env steps, device %s, run %s",
         preset,
@@ -106,6 +130,7 @@ def train(
         seed=seed,
         time_limit_s=time_limit_s,
         progress=_train.ProgressLine(total=cfg.iterations_for_budget) if rank is None or rank.is_main else None,
+        on_update=on_update,
     )
     wl_dist.destroy_process_group()
     if rank is not None and not rank.is_main:
@@ -115,6 +140,11 @@ def train(
         f"{r.steps_per_s:,.0f} env steps/s this call: collection {r.collect_s:.1f} s, update {r.learn_s:.1f} s)\n"
         f"checkpoint: {r.checkpoint}"
     )
+    if on_update:
+        from warploco.rl.periodic_eval import steps_to_gate
+
+        print(f"periodic eval ({len(on_update[0].rows)} evaluations, {on_update[0].eval_s:.1f} s): ", end="")
+        print(f"steps to gate {steps_to_gate(on_update[0].rows)}")
     if r.stopped:
         print(f"stopped early: {r.stopped}; continue with `warploco train --resume {run_dir}`")
         if r.stopped.startswith("interrupted"):
@@ -122,57 +152,73 @@ def train(
 
 
 def eval(  # noqa: A001 (the subcommand's name)
-    checkpoint: Path,
+    checkpoint: Path | None = None,
+    policy: Path | None = None,
+    engine: str = "warp",
     motions: Path | None = None,
     num_envs: int = 256,
     horizon_s: float | None = None,
-    seed: int = 0,
+    seed: int | None = None,
     device: str | None = None,
     out: Path | None = None,
     record: Path | None = None,
     record_envs: int = 4,
 ) -> None:
-    """Evaluate a checkpoint on the fixed, seeded goal schedule; print the metrics table (and write CSV/JSON).
+    """Evaluate a policy on the seeded goal schedule; print the per-scenario table and the strict gate.
+
+    "Walks on command" means the strict gate holds in both engines (run it with --engine warp and
+    --engine mujoco). Exit status 0 either way: a failing gate is a result, not an error.
 
     Args:
-        checkpoint: A training checkpoint (model_<it>.pt).
-        motions: Motion library .npz, when the checkpoint's prior reads one.
-        num_envs: Envs running the schedule.
+        checkpoint: A training checkpoint (model_<it>.pt), or
+        policy: an exported policy.onnx (its sidecar policy.json must sit beside it).
+        engine: `warp` (the batched MuJoCo Warp env on --device) or `mujoco` (C MuJoCo on the CPU).
+        motions: Motion library .npz, when the policy's prior reads one (warp engine).
+        num_envs: Envs running the schedule (the fall bound needs >= 300 segments per scenario to
+            pass: about 240 envs at 20 s).
         horizon_s: Episode horizon [s] (default: the training episode length).
-        seed: Seed of the schedule and the initial states.
-        device: `cpu`, `cuda:0`, ... (default: CUDA when present).
-        out: CSV of the table (default: next to the checkpoint, eval.csv); a .json summary goes beside it.
-        record: Also write a rollout .npz (qpos, body poses, goals, actions at 50 Hz) of the first envs.
+        seed: Eval seed (schedule, initial states, reach targets); default: held out, derived from the
+            training seed; the training seed itself is refused.
+        device: `cpu`, `cuda:0`, ... (warp engine; default: CUDA when present).
+        out: CSV of the table (default: eval_<engine>.csv next to the checkpoint / policy); the whole
+            result goes beside it as strict JSON (.json).
+        record: Also write a rollout .npz (qpos, body poses, goals, actions at 50 Hz) of the first envs (warp).
         record_envs: Envs in the rollout.
     """
-    from warploco.atomic import write_text_atomic
     from warploco.rl import evaluate as _eval
     from warploco.warp_setup import resolve_device
 
+    if (checkpoint is None) == (policy is None):
+        raise ValueError("eval: give exactly one of --checkpoint model.pt or --policy policy.onnx")
     if num_envs < 1:
         raise ValueError(f"--num-envs must be >= 1, got {num_envs}")
-    out = out or Path(checkpoint).with_name("eval.csv")
+    if record is not None and Path(record).suffix != ".npz":
+        raise ValueError(f"--record {record}: a rollout is an .npz file")
+    if record is not None and record_envs > num_envs:
+        raise ValueError(f"--record-envs {record_envs}: more than --num-envs {num_envs}")
+    src = Path(checkpoint if checkpoint is not None else policy)
+    out = Path(out) if out is not None else src.with_name(f"eval_{engine}.csv")
     r = _eval.evaluate(
         checkpoint,
+        policy_file=policy,
+        engine=engine,
         num_envs=num_envs,
         horizon_s=horizon_s,
         seed=seed,
-        device=resolve_device(device),
+        device=resolve_device(device) if engine == "warp" else "cpu",
         motions=motions,
         out_csv=out,
+        out_json=out.with_suffix(".json"),
         record=record,
         record_envs=record_envs,
     )
+    print(f"engine {r.engine}, {r.num_envs} envs x {r.horizon_s:g} s, ", end="")
+    print(f"eval seed {r.seed} (training seed {r.train_seed})")
     print(_eval.format_table(r.table))
-    g = _eval.WALKS_ON_COMMAND
-    gate = (
-        f"vel < {g['vel_error']:g} m/s, yaw < {g['yaw_error']:g} rad/s, "
-        f"falls < {100 * g['fall_rate']:.0f} %, length >= {100 * g['episode_fraction']:.0f} %"
-    )
-    print(f"walks on command ({gate}): {r.walks_on_command}")
-    summary = out.with_suffix(".json")
-    write_text_atomic(summary, json.dumps({**_eval.result_dict(r), "checkpoint": str(checkpoint)}, indent=2) + "\n")
-    log.info("wrote %s and %s%s", out, summary, f" and {r.rollout_path}" if r.rollout_path else "")
+    for note in r.outside_training:
+        print(f"note: {note}")
+    print(r.gate.summary())
+    log.info("wrote %s and %s%s", r.csv_path, r.json_path, f" and {r.rollout_path}" if r.rollout_path else "")
 
 
 COMMANDS: dict = {"train": train, "eval": eval}
