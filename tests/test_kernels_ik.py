@@ -84,3 +84,25 @@ def test_point_ik_checks_shapes(cpu):
     q = wp.zeros((3, model.njoint), dtype=float, device=cpu)
     with pytest.raises(ValueError, match="target shape"):
         solver.solve(bad, good_w, q, wp.zeros(model.njoint, dtype=float, device=cpu))
+
+
+def test_lowest_geom_point_matches_numpy(cpu, rng, random_qpos):
+    """kernels.ik.fk_lowest (FK + lowest geom z on the device) against the NumPy RobotGeoms.lowest on
+    random poses, and against C MuJoCo's own geom placement (robot.lowest_geom_point) on a few."""
+    import mujoco
+
+    from warploco.imitation import quality, retarget
+
+    model = retarget.ik_model(device=cpu)
+    geoms = quality.RobotGeoms(model)
+    qpos = random_qpos(rng, 64)
+    points, low = ik.fk_lowest(model, geoms, qpos)
+    xpos, xquat, pts = fk.fk_numpy(model, qpos)
+    np.testing.assert_allclose(low, geoms.lowest(xpos, xquat), atol=2e-5)
+    np.testing.assert_allclose(points, pts, atol=1e-5)
+    m = robot.compile_model()
+    d = mujoco.MjData(m)
+    for i in range(4):
+        d.qpos[:] = qpos[i]
+        mujoco.mj_kinematics(m, d)
+        assert low[i] == pytest.approx(robot.lowest_geom_point(m, d), abs=2e-5)

@@ -486,7 +486,7 @@ def _retarget_batch(clips: list[_Clip], model, geoms: quality.RobotGeoms, config
     metrics) and the IK wall time [s]."""
     import warp as wp
 
-    from warploco.kernels import fk, ik
+    from warploco.kernels import ik
 
     lengths = [c.motion.num_frames for c in clips]
     sl = [slice(a, a + n) for a, n in zip(np.cumsum([0, *lengths[:-1]]), lengths, strict=True)]
@@ -528,7 +528,7 @@ def _retarget_batch(clips: list[_Clip], model, geoms: quality.RobotGeoms, config
     # Ground the targets where the first pass's H1 would go through the floor (e.g. a heel lower
     # than the robot's sole allows): the whole frame's targets move up, smoothly, before the second
     # pass, instead of lifting the solution afterwards (which would leave that lift as error).
-    low1 = geoms.lowest(*fk.fk_numpy(model, np.concatenate([rp, rq, q], axis=1))[:2])
+    _, low1 = ik.fk_lowest(model, geoms, np.concatenate([rp, rq, q], axis=1))
     for c, s in zip(clips, sl, strict=True):
         up = np.maximum(-low1[s], 0.0)
         up = np.maximum(up, smooth(up, 2.0 * max(config.smooth_sigma, 1.0)))
@@ -555,8 +555,7 @@ def _retarget_batch(clips: list[_Clip], model, geoms: quality.RobotGeoms, config
         )
     ik_s = time.perf_counter() - t0
     q = np.clip(q, lo, hi)  # float32 -> float64 rounding may sit 1e-8 outside a limit
-    xpos, xquat, points = fk.fk_numpy(model, np.concatenate([rp, rq, q], axis=1))
-    low = geoms.lowest(xpos, xquat)
+    points, low = ik.fk_lowest(model, geoms, np.concatenate([rp, rq, q], axis=1))
     out = []
     for c, s in zip(clips, sl, strict=True):
         lift = np.maximum(-low[s], 0.0)  # lift frames whose lowest point is below the floor

@@ -297,3 +297,79 @@ class PointIK:
                 device=m.device,
             )  # fmt: skip
         return cur
+
+
+# --------------------------------------------------------------------------------------------
+# Lowest geom point (the retargeter's ground contact / penetration), on the solver's device
+
+GEOM_SPHERE, GEOM_CAPSULE, GEOM_CYLINDER, GEOM_BOX = 2, 3, 5, 6
+"""``mujoco.mjtGeom`` values of the primitives :func:`lowest_geom_z` handles."""
+
+
+@wp.kernel(enable_backward=False, module="unique")
+def lowest_geom_z(
+    body_xpos: wp.array2d[wp.vec3],
+    body_xquat: wp.array2d[wp.quat],
+    geom_body: wp.array[int],
+    geom_pos: wp.array[wp.vec3],
+    geom_quat: wp.array[wp.quat],
+    geom_type: wp.array[int],
+    geom_size: wp.array[wp.vec3],
+    lowest: wp.array[float],
+):
+    """Per world: the lowest world z [m] over the geoms (spheres, capsules, cylinders, boxes; MuJoCo
+    sizes; geom pose in its body's frame, (w, x, y, z) quaternions), as ``robot.geom_lowest_z``."""
+    w = wp.tid()
+    low = float(1.0e30)  # noqa: UP018 (a Warp dynamic variable, mutated in the loop)
+    for g in range(geom_body.shape[0]):
+        b = geom_body[g]
+        q = body_xquat[w, b]
+        c = body_xpos[w, b] + rotate(q, geom_pos[g])
+        r = quat_mul(q, geom_quat[g])
+        ax = rotate(r, wp.vec3(1.0, 0.0, 0.0))[2]  # world z of each local axis
+        ay = rotate(r, wp.vec3(0.0, 1.0, 0.0))[2]
+        az = rotate(r, wp.vec3(0.0, 0.0, 1.0))[2]
+        s = geom_size[g]
+        t = geom_type[g]
+        drop = float(0.0)  # noqa: UP018 (a Warp dynamic variable)
+        if t == 2:
+            drop = s[0]
+        elif t == 3:
+            drop = s[1] * wp.abs(az) + s[0]
+        elif t == 5:
+            drop = s[1] * wp.abs(az) + s[0] * wp.sqrt(wp.max(0.0, 1.0 - az * az))
+        else:
+            drop = wp.abs(ax) * s[0] + wp.abs(ay) * s[1] + wp.abs(az) * s[2]
+        low = wp.min(low, c[2] - drop)
+    lowest[w] = low
+
+
+def fk_lowest(model: FkModel, geoms, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Forward kinematics and lowest geom point of ``qpos`` (n, 7 + njoint) on ``model.device``,
+    without bringing the body poses to the host: returns the key points (n, npoint, 3) and the
+    lowest geom z (n,) [m], float64 (computed in float32).
+
+    Args:
+        geoms: a ``warploco.imitation.quality.RobotGeoms`` (its tables are copied to the device once).
+    """
+    from warploco.kernels.fk import forward_kinematics_qpos
+
+    dev = model.device
+    tables = getattr(geoms, "_device_tables", {}).get(str(dev))
+    if tables is None:
+        if not np.isin(geoms.type, (GEOM_SPHERE, GEOM_CAPSULE, GEOM_CYLINDER, GEOM_BOX)).all():
+            raise ValueError(f"fk_lowest: unsupported geom types {sorted(set(geoms.type.tolist()))}")
+        tables = (
+            wp.array(geoms.body.astype(np.int32), dtype=int, device=dev),
+            wp.array(geoms.pos.astype(np.float32), dtype=wp.vec3, device=dev),
+            wp.array(geoms.quat.astype(np.float32), dtype=wp.quat, device=dev),
+            wp.array(geoms.type.astype(np.int32), dtype=int, device=dev),
+            wp.array(geoms.size.astype(np.float32), dtype=wp.vec3, device=dev),
+        )
+        geoms._device_tables = {**getattr(geoms, "_device_tables", {}), str(dev): tables}
+    qpos = np.asarray(qpos, dtype=np.float32)
+    data = fk_data(model, qpos.shape[0])
+    forward_kinematics_qpos(model, wp.array(qpos, dtype=wp.float32, device=dev), data)
+    low = wp.empty(qpos.shape[0], dtype=float, device=dev)
+    wp.launch(lowest_geom_z, dim=qpos.shape[0], inputs=[data.xpos, data.xquat, *tables, low], device=dev)
+    return data.points.numpy().astype(np.float64), low.numpy().astype(np.float64)
