@@ -34,6 +34,7 @@ def main() -> None:
     p.add_argument("--time-limit-s", type=float, default=400.0)
     p.add_argument("--resume-from", type=Path, default=None)
     p.add_argument("--bench-collisions", action="store_true")
+    p.add_argument("--stock-ppo", action="store_true", help="rsl-rl's stock PPO update (the preset's fast path off)")
     p.add_argument("--eval-envs", type=int, default=1152)
     p.add_argument("--eval-every", type=float, default=10e6, help="env steps between periodic evaluations (0: none)")
     p.add_argument("--device", default="cuda:0")
@@ -54,6 +55,9 @@ def main() -> None:
         cfg.num_envs = a.num_envs
     if a.max_steps:
         cfg.max_env_steps = a.max_steps
+    if a.stock_ppo:
+        cfg.runner.algorithm.fast = False
+    summary["ppo_path"] = "fast" if cfg.runner.algorithm.fast else "stock"
     if a.bench_collisions:
         rows = {}
         for legs in (False, True):
