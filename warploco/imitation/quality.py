@@ -219,9 +219,10 @@ def joint_jerk(q: np.ndarray, fps: float, *, rate: float | None = None) -> float
         raise ValueError(f"joint_jerk: expected q (T, J), got {q.shape}")
     if rate is not None and rate != fps:
         t_end = (q.shape[0] - 1) / fps
-        t_new = np.arange(int(np.floor(t_end * rate + 1e-9)) + 1) / rate
-        t_old = np.arange(q.shape[0]) / fps
-        q = np.stack([np.interp(t_new, t_old, q[:, j]) for j in range(q.shape[1])], axis=-1)
+        x = np.arange(int(np.floor(t_end * rate + 1e-9)) + 1) * (fps / rate)  # sample positions, in frames
+        i = np.minimum(np.floor(x).astype(np.int64), q.shape[0] - 1)
+        w = (x - i)[:, None]
+        q = q[i] * (1.0 - w) + q[np.minimum(i + 1, q.shape[0] - 1)] * w  # linear interpolation in time
         fps = rate
     if q.shape[0] < 4:
         return 0.0

@@ -412,13 +412,18 @@ def foot_pitch_offset(motion: HumanMotion, side: str, stance: np.ndarray, limit:
 
 def _interp_gaps(x: np.ndarray, known: np.ndarray) -> np.ndarray:
     """``x`` (T, D) with the rows outside ``known`` (T,) bool linearly interpolated (held at the ends)."""
-    t, k = np.arange(x.shape[0]), np.flatnonzero(known)
-    return np.stack([np.interp(t, k, x[k, a]) for a in range(x.shape[1])], axis=-1)
+    k = np.flatnonzero(known)
+    return _interp_rows(np.arange(x.shape[0]), k, x[k])
 
 
 def _interp_rows(t: np.ndarray, tk: np.ndarray, xk: np.ndarray) -> np.ndarray:
-    """Rows ``xk`` (K, D) known at ``tk`` (K,) linearly interpolated at ``t`` (T,). Shape: (T, D)."""
-    return np.stack([np.interp(t, tk, xk[:, a]) for a in range(xk.shape[1])], axis=-1)
+    """Rows ``xk`` (K, D) known at ``tk`` (K,, increasing) linearly interpolated at ``t`` (T,) (held
+    beyond the ends). Shape: (T, D)."""
+    j = np.clip(np.searchsorted(tk, t, side="right"), 1, len(tk) - 1) if len(tk) > 1 else np.zeros(len(t), int)
+    i = np.maximum(j - 1, 0)
+    span = np.where(tk[j] > tk[i], tk[j] - tk[i], 1)
+    w = np.clip((t - tk[i]) / span, 0.0, 1.0)[:, None]
+    return xk[i] * (1.0 - w) + xk[j] * w
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
