@@ -305,7 +305,7 @@ def build_targets(
         if p >= i:
             raise ValueError(f"key point {k.name!r}: parent {k.parent!r} must come earlier in the list")
         bone_smpl = SMPL_TO_ROBOT.T @ (robot_rest[i] - robot_rest[p])  # robot rest bone, SMPL frame
-        tgt[:, i] = tgt[:, p] + rot.quat_rotate(jrot[:, JOINT_INDEX[k.frame]], bone_smpl)
+        tgt[:, i] = tgt[:, p] + _rotate(jrot[:, JOINT_INDEX[k.frame]], bone_smpl)
     weights = np.tile(np.array([k.weight for k in kps], dtype=np.float64), (n, 1))
 
     # Contacts from the source's balls of the feet; ground the stance balls, lock them.
@@ -380,7 +380,7 @@ def trunk_pelvis_rotation(pelvis: np.ndarray, chest: np.ndarray, share: float = 
     """
     up = np.array([0.0, 1.0, 0.0])
     rel = rot.quat_mul(rot.quat_conj(pelvis), chest)
-    u = rot.quat_rotate(rel, up)
+    u = _rotate(rel, up)
     axis = np.cross(up, u)
     sin = np.linalg.norm(axis, axis=-1)
     ang = np.arctan2(sin, np.clip(u @ up, -1.0, 1.0))
@@ -414,6 +414,17 @@ def _interp_gaps(x: np.ndarray, known: np.ndarray) -> np.ndarray:
     """``x`` (T, D) with the rows outside ``known`` (T,) bool linearly interpolated (held at the ends)."""
     k = np.flatnonzero(known)
     return _interp_rows(np.arange(x.shape[0]), k, x[k])
+
+
+def _rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``rotations.quat_rotate`` of one vector ``v`` (3,) by quaternions ``q`` (T, 4) (w, x, y, z), with
+    the cross products written out (np.cross's per-call overhead dominated the target building)."""
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    vx, vy, vz = v
+    tx, ty, tz = 2.0 * (y * vz - z * vy), 2.0 * (z * vx - x * vz), 2.0 * (x * vy - y * vx)  # t = 2 u x v
+    return np.stack(
+        [vx + w * tx + (y * tz - z * ty), vy + w * ty + (z * tx - x * tz), vz + w * tz + (x * ty - y * tx)], axis=-1
+    )
 
 
 def _interp_rows(t: np.ndarray, tk: np.ndarray, xk: np.ndarray) -> np.ndarray:
