@@ -174,3 +174,27 @@ def test_unsupported_options_are_refused():
     with pytest.raises(ValueError, match="tf32_matmul needs algorithm.fast"):
         to_rsl_rl(RunnerCfg(algorithm=PPOCfg(fast=False, tf32_matmul=True)))
     assert to_rsl_rl(RunnerCfg(algorithm=PPOCfg(fast=False)))["algorithm"]["class_name"] == "PPO"
+
+
+def test_training_runner_with_fast_ppo_follows_the_stock_run(tmp_path):
+    """Two PPO iterations of the training runner on the env from the same seed and env state: the same actor."""
+    from warploco.rl import presets
+    from warploco.rl import train as tr
+
+    cfg = presets.get_preset("tiny")
+    cfg.env.seed = 3
+    env = tr.build_env(cfg, device="cpu")
+    start = env.env.state_dict()  # one env for both runs, restored exactly (the exact-resume state)
+    actors = {}
+    for fast in (False, True):
+        cfg.runner.algorithm.fast = fast
+        env.env.load_state_dict(start)
+        env._steps = 0
+        torch.manual_seed(3)
+        runner = tr.build_runner(cfg, env, log_dir=tmp_path / str(fast))
+        assert isinstance(runner.alg, FastPPO) == fast
+        runner.learn(2, init_at_random_ep_len=True)
+        assert runner.updates == 2
+        actors[fast] = {k: v.detach().clone() for k, v in runner.alg.get_policy().state_dict().items()}
+    for k, v in actors[False].items():
+        torch.testing.assert_close(actors[True][k], v, rtol=1e-4, atol=1e-5, msg=k)

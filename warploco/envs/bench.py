@@ -48,14 +48,18 @@ def _time_block(fn, reps: int, sync) -> float:
 
 
 def bench_one(
-    num_envs: int, device: str | None, *, reps: int = 20, blocks: int = 5, seed: int = 0, cfg=None
+    num_envs: int, device: str | None, *, reps: int = 20, blocks: int = 5, seed: int = 0, cfg=None, env=None
 ) -> BenchRow:
     """Measure one size. ``reps`` policy steps per block, ``blocks`` alternating blocks. ``cfg``: the
-    env config (default: ``EnvCfg()`` with the standing-pose prior, no library)."""
+    env config (default: ``EnvCfg()`` with the standing-pose prior, no library). ``env``: an
+    :class:`H1GoalEnv` to measure instead of building one (its state is reset between blocks)."""
     from warploco.envs.h1_goal import H1GoalEnv, mjw, wp
 
-    cfg = cfg if cfg is not None else {"prior": {"reference": "standing_pose"}}
-    env = H1GoalEnv(cfg, num_envs=num_envs, device=device)  # no library
+    if env is None:
+        cfg = cfg if cfg is not None else {"prior": {"reference": "standing_pose"}}
+        env = H1GoalEnv(cfg, num_envs=num_envs, device=device)  # no library
+    elif env.num_envs != num_envs:
+        raise ValueError(f"env has {env.num_envs} envs, num_envs is {num_envs}")
     gen = torch.Generator(device="cpu").manual_seed(seed)
     action = (0.3 * torch.randn(env.num_envs, env.layout.num_actions, generator=gen)).to(env.torch_device)
     env.capture()

@@ -127,8 +127,8 @@ class FastPPO(PPO):
             self._act_warm += 1
             with self._on_side_stream():
                 return super().act(obs)
-        if self._act_graph is None:
-            self._capture_act(obs)
+        if self._act_graph is None and not self._try_capture(self._capture_act, obs):
+            return super().act(obs)
         for k, buf in self._act_in.items():
             buf.copy_(obs[k])
         self._act_graph.replay()
@@ -230,13 +230,31 @@ class FastPPO(PPO):
                 with self._on_side_stream():
                     self._minibatch_step(self._mb_views)
                 return
-            self.optimizer.zero_grad(set_to_none=True)  # backward in the graph writes fresh grads
-            g = torch.cuda.CUDAGraph()
-            with torch.cuda.graph(g, stream=self._side):
-                self._minibatch_step(self._mb_views, zero_grad=False)
-            self._train_graph, self._train_sig = g, sig
-            log.info("FastPPO: minibatch step captured in a CUDA graph")
+            if not self._try_capture(self._capture_step, sig):
+                self._minibatch_step(self._mb_views)
+                return
         self._train_graph.replay()
+
+    def _capture_step(self, sig: tuple[bool, ...]) -> None:
+        self.optimizer.zero_grad(set_to_none=True)  # backward in the graph writes fresh grads
+        g = torch.cuda.CUDAGraph()
+        with torch.cuda.graph(g, stream=self._side):
+            self._minibatch_step(self._mb_views, zero_grad=False)
+        self._train_graph, self._train_sig = g, sig
+        log.info("FastPPO: minibatch step captured in a CUDA graph")
+
+    def _try_capture(self, capture, arg) -> bool:
+        """Run ``capture(arg)``; on failure log it and go on without graphs (nothing ran: a capture
+        records, it does not execute, so the caller runs the work eagerly)."""
+        try:
+            capture(arg)
+            return True
+        except Exception as e:  # a capture refused by CUDA or torch: the eager path is the same code
+            log.warning("FastPPO: CUDA graph capture failed (%s: %s); continuing without graphs", type(e).__name__, e)
+            torch.cuda.synchronize(torch.device(self.device))
+            self._use_graph = False
+            self._train_graph = self._act_graph = None
+            return False
 
     def _minibatch_step(self, mb: dict[str, torch.Tensor], *, zero_grad: bool = True) -> None:
         """One gradient step of ``PPO.update`` (rsl-rl 5.5.1, feed-forward, no RND/symmetry/AMP), the
