@@ -131,11 +131,11 @@ class RetargetConfig:
     """The first pass solves every ``first_pass_stride``-th frame (and each clip's last) from the
     default pose and interpolates the frames between; the second pass then solves every frame from
     that (smoothed) guess. 1: every frame."""
-    refine_iterations: int = 5
+    refine_iterations: int = 3
     """LM iterations of the second pass (warm-started from the smoothed first pass). With the first
-    pass on every 4th frame and 3 polish iterations, (5, 3) gives the same per-clip report as (8, 4)
-    on the 4 real + 14 synthetic clips (key points to 0.01 cm, joint jerk to 5 rad/s^3) in about 15 %
-    fewer CPU seconds (issue 21)."""
+    pass on every 4th frame, (3, 2) refine / polish iterations give the per-clip report of (8, 4) on
+    the 4 real + 14 synthetic clips to 0.02 cm (key points) and 5 rad/s^3 (joint jerk) in about
+    half the CPU seconds (issue 21; most frames converge in a few steps from the smoothed guess)."""
     reg_default: float = 1.0e-4
     """First pass: pull toward the default pose [1/rad^2] (resolves redundancy, e.g. a straight arm's yaw)."""
     reg_smooth: float = 1.0e-2
@@ -165,7 +165,7 @@ class RetargetConfig:
     """Gaussian smoothing of the polish passes [frames at the output rate]."""
     polish_reg: float = 0.2
     """Pull toward the smoothed trajectory in the polish passes [1/rad^2]."""
-    polish_iterations: int = 3
+    polish_iterations: int = 2
     """LM iterations per polish pass."""
     stance_lock_z: float = 1.0
     """Share of the vertical stance lock (ball to the ground) applied."""
