@@ -169,6 +169,33 @@ class DeployedPolicy:
     def __repr__(self) -> str:
         return f"DeployedPolicy({self.kind}: {self.source})"
 
+    @property
+    def train_seed(self) -> int | None:
+        """The training seed the sidecar records (``training.seed``; None in a version-1 sidecar)."""
+        t = self.spec.training or {}
+        return int(t["seed"]) if t.get("seed") is not None else None
+
+    def env_cfg(self):
+        """The training env's ``EnvCfg`` (sidecar field ``env_cfg``), to rebuild the MuJoCo Warp env."""
+        from warploco.config import EnvCfg, from_dict
+
+        if self.spec.env_cfg is None:
+            raise ValueError(
+                f"{self.source}: its sidecar has no 'env_cfg' (an older export): export the checkpoint again "
+                "or upgrade the sidecar with warploco.export.policy.upgrade_sidecar(sidecar, RUN/config.json)"
+            )
+        return from_dict(EnvCfg, self.spec.env_cfg)
+
+    def torch_callable(self, device: str):
+        """``fn(TensorDict with "policy") -> actions`` on ``device`` (the warp engine's actor interface;
+        the model itself runs here, on the CPU)."""
+        import torch
+
+        def act(td):
+            return torch.as_tensor(self.act(td["policy"].detach().cpu().numpy()), device=device)
+
+        return act
+
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Deterministic mean action. ``obs``: (B, obs_dim) float32 raw observation -> (B, action_dim) float32."""
         obs = np.asarray(obs)

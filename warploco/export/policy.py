@@ -132,6 +132,9 @@ class PolicySpec:
     friction, collisions."""
     frames: dict[str, str] | None = None
     """Frame and origin of every quantity (heading frame, yaw-rate axis, pelvis origin, the imu site)."""
+    env_cfg: dict[str, Any] | None = None
+    """The training env's whole configuration (``warploco.config.EnvCfg`` as a dict): what
+    ``warploco eval --policy`` rebuilds the MuJoCo Warp env from."""
     upgraded_from: dict[str, Any] | None = None
     """Set by :func:`upgrade_sidecar`: the version-1 sidecar's iteration and the config it used."""
 
@@ -208,7 +211,7 @@ def _refuse_constant(name: str):
     raise ValueError(f"non-standard JSON token {name}")
 
 
-_V2_FIELDS = ("obs_formula", "control", "training", "sim", "frames")
+_V2_FIELDS = ("obs_formula", "control", "training", "sim", "frames", "env_cfg")
 """Fields that version 1 lacks."""
 
 HAND_AXES = ("left_x", "left_y", "left_z", "right_x", "right_y", "right_z")
@@ -406,6 +409,7 @@ def _spec(
     hand_goals: dict[str, Any],
 ) -> PolicySpec:
     from warploco import robot
+    from warploco.config import to_dict
     from warploco.kernels import commands, observations
 
     o = env_cfg.observations
@@ -445,6 +449,7 @@ def _spec(
         training=training_info(env_cfg, hand_goals),
         sim=sim_info(env_cfg),
         frames=frames_info(),
+        env_cfg=to_dict(env_cfg),
     )
 
 
