@@ -9,7 +9,8 @@ The ``paper`` preset (its env, PPO and network settings; the repo's motion libra
 1. the env alone vs raw ``mujoco_warp.step`` on the same worlds (``warploco.envs.bench.bench_one``);
 2. PPO iterations of the training runner (``warploco.rl.train.WarplocoRunner``) for each path:
    ``stock`` (rsl-rl's PPO), ``fast_eager`` (FastPPO, no CUDA graphs), ``fast`` (FastPPO with CUDA
-   graphs), ``fast_tf32`` (the same with TF32 matmuls): ``--warmup`` iterations (graph capture,
+   graphs), ``fast_tf32`` (the same with TF32 matmuls), ``fast_bf16`` (with rsl-rl's bf16 autocast,
+   ``use_mixed_precision``): ``--warmup`` iterations (graph capture,
    cuBLAS set-up), then ``--iters`` timed ones. Reported: env steps/s over collection + update
    (train.py's training wall time), collection and update seconds per iteration (rsl-rl's own
    timers; collection ends with the env's log sync, so its GPU work is inside), the update's share,
@@ -43,6 +44,7 @@ PATHS = {
     "fast_eager": {"fast": True, "cuda_graph": False},
     "fast": {"fast": True, "cuda_graph": True},
     "fast_tf32": {"fast": True, "cuda_graph": True, "tf32_matmul": True},
+    "fast_bf16": {"fast": True, "cuda_graph": True, "use_mixed_precision": True},
 }
 """The update paths compared (``PPOCfg`` fields set on the paper preset)."""
 

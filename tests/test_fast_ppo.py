@@ -132,6 +132,12 @@ def test_fast_update_equals_stock_update(epochs, minibatches, desired_kl, lr_mov
     assert isinstance(lr, float) and float(fast._lr64) == lr
 
 
+def test_bf16_autocast_update_equals_stock():
+    ppo = dict(num_learning_epochs=2, num_mini_batches=2, use_mixed_precision=True)
+    stock, fast = _pair(**ppo)
+    _assert_same(stock, fast, _update(stock), _update(fast))
+
+
 def test_fixed_schedule_and_unclipped_value_loss_equal_stock():
     ppo = dict(num_learning_epochs=2, num_mini_batches=3, schedule="fixed", use_clipped_value_loss=False)
     stock, fast = _pair(**ppo)
@@ -167,8 +173,8 @@ def test_checkpoints_are_stock_format_both_ways():
 
 def test_unsupported_options_are_refused():
     stock = _build(False)
-    with pytest.raises(ValueError, match="use_mixed_precision"):
-        FastPPO(stock.actor, stock.critic, stock.storage, use_mixed_precision=True)
+    with pytest.raises(ValueError, match="symmetry_cfg"):
+        FastPPO(stock.actor, stock.critic, stock.storage, symmetry_cfg={"use_data_augmentation": True})
     with pytest.raises(ValueError, match="optimizer must be 'adam'"):
         FastPPO(stock.actor, stock.critic, stock.storage, optimizer="sgd")
     with pytest.raises(ValueError, match="tf32_matmul needs algorithm.fast"):

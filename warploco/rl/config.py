@@ -39,6 +39,8 @@ class PPOCfg:
     use_clipped_value_loss: bool = True
     schedule: str = "adaptive"
     desired_kl: float = 0.01
+    use_mixed_precision: bool = False
+    """rsl-rl's bf16 autocast of the update's forward pass and loss (CUDA; off: float32)."""
     fast: bool = False
     """Update with :class:`warploco.rl.fast_ppo.FastPPO` (rsl-rl's PPO, same algorithm and checkpoints,
     without host syncs in the epoch loop; fused Adam; CUDA graphs on CUDA) instead of rsl-rl's ``PPO``."""

@@ -56,16 +56,15 @@ class FastPPO(PPO):
             graphs (ignored on the CPU and in multi-GPU runs, which run the same code eagerly).
         tf32_matmul: On CUDA, let float32 matmuls use TF32 tensor cores
             (``torch.set_float32_matmul_precision("high")``, process-wide; off: full float32).
-        Everything else: as ``rsl_rl.algorithms.PPO``. Not supported (``ValueError``): recurrent
-        models, RND, symmetry, mixed precision, optimizers other than Adam.
+        Everything else: as ``rsl_rl.algorithms.PPO`` (``use_mixed_precision``: its bf16 autocast of
+        the forward pass and loss). Not supported (``ValueError``): recurrent models, RND, symmetry,
+        optimizers other than Adam.
     """
 
     def __init__(self, actor, critic, storage, *, cuda_graph: bool = True, tf32_matmul: bool = False, **kw) -> None:
         for key in ("rnd_cfg", "symmetry_cfg"):
             if kw.get(key):
                 raise ValueError(f"FastPPO: {key} is not supported (use rsl-rl's PPO: algorithm.fast = False)")
-        if kw.get("use_mixed_precision"):
-            raise ValueError("FastPPO: use_mixed_precision is not supported (algorithm.fast = False)")
         if kw.get("optimizer", "adam") != "adam":
             raise ValueError(f"FastPPO: optimizer must be 'adam', got {kw['optimizer']!r}")
         if actor.is_recurrent or critic.is_recurrent:
@@ -257,8 +256,31 @@ class FastPPO(PPO):
             return False
 
     def _minibatch_step(self, mb: dict[str, torch.Tensor], *, zero_grad: bool = True) -> None:
-        """One gradient step of ``PPO.update`` (rsl-rl 5.5.1, feed-forward, no RND/symmetry/AMP), the
-        KL test and the loss sums on the device. Tensors: ``mb[name]`` of shape (minibatch, ...)."""
+        """One gradient step of ``PPO.update`` (rsl-rl 5.5.1, feed-forward, no RND/symmetry), the KL
+        test and the loss sums on the device. Tensors: ``mb[name]`` of shape (minibatch, ...)."""
+        # as PPO.update: forward, KL test and losses under (optional) bf16 autocast; no autocast
+        # weight cache under a graph capture (same values, recomputed per step)
+        with torch.amp.autocast(
+            device_type=torch.device(self.device).type,
+            enabled=self.use_mixed_precision,
+            dtype=torch.bfloat16,
+            cache_enabled=False if self._use_graph else None,
+        ):
+            loss, value_loss, surrogate_loss, entropy_mean = self._losses(mb)
+        if zero_grad:
+            self.optimizer.zero_grad()
+        loss.backward()
+        if self.is_multi_gpu:
+            self.reduce_parameters()
+        nn.utils.clip_grad_norm_(self.actor.parameters(), self.max_grad_norm)
+        nn.utils.clip_grad_norm_(self.critic.parameters(), self.max_grad_norm)
+        self.optimizer.step()
+        with torch.no_grad():
+            self._loss_sum += torch.stack([x.double() for x in (value_loss, surrogate_loss, entropy_mean)])
+
+    def _losses(self, mb: dict[str, torch.Tensor]) -> tuple[torch.Tensor, ...]:
+        """PPO.update's forward calls, adaptive-lr step and losses for one minibatch: (loss, value loss,
+        surrogate loss, mean entropy)."""
         obs = {k: mb[f"obs.{k}"] for k in self._obs_keys}
         actions, old_values, returns = mb["actions"], mb["values"], mb["returns"]
         advantages, old_log_prob = mb["advantages"], mb["old_log_prob"]
@@ -304,17 +326,7 @@ class FastPPO(PPO):
             value_loss = (returns - values).pow(2).mean()
         entropy_mean = entropy.mean()
         loss = surrogate_loss + self.value_loss_coef * value_loss - self.entropy_coef * entropy_mean
-
-        if zero_grad:
-            self.optimizer.zero_grad()
-        loss.backward()
-        if self.is_multi_gpu:
-            self.reduce_parameters()
-        nn.utils.clip_grad_norm_(self.actor.parameters(), self.max_grad_norm)
-        nn.utils.clip_grad_norm_(self.critic.parameters(), self.max_grad_norm)
-        self.optimizer.step()
-        with torch.no_grad():
-            self._loss_sum += torch.stack([value_loss, surrogate_loss, entropy_mean]).double()
+        return loss, value_loss, surrogate_loss, entropy_mean
 
     # -- checkpoints --------------------------------------------------------------------------------
 
