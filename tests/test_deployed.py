@@ -205,7 +205,7 @@ def test_bad_inputs_are_one_clear_error(tmp_path, exported):
 def test_version1_sidecar_still_drives_the_model(tmp_path, exported):
     spec = pol.load_policy_spec(exported.sidecar)
     d = dataclasses.asdict(spec)
-    for k in ("obs_formula", "control", "training", "sim", "frames", "upgraded_from"):
+    for k in ("obs_formula", "control", "training", "sim", "frames", "env_cfg", "upgraded_from"):
         d.pop(k)
     d["format_version"] = 1
     onnx = tmp_path / "v1.onnx"

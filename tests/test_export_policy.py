@@ -164,7 +164,7 @@ def test_strict_json_writes_null_for_nan():
 def _v1_of(spec: pol.PolicySpec) -> dict:
     """What version 1 wrote: no v2 fields, rsl-rl's iter, "minus the default pose" in joint_pos."""
     d = dataclasses.asdict(spec)
-    for k in ("obs_formula", "control", "training", "sim", "frames", "upgraded_from"):
+    for k in ("obs_formula", "control", "training", "sim", "frames", "env_cfg", "upgraded_from"):
         d.pop(k)
     d["format_version"], d["iteration"] = 1, 42
     return d
@@ -186,6 +186,7 @@ def test_v1_sidecar_loads_with_a_warning_and_upgrades(tmp_path, exported, caplog
     out.write_text(pol.strict_json(up))
     new = pol.load_policy_spec(out)
     assert new.sim == spec.sim and new.training == spec.training and new.obs_scale == spec.obs_scale
+    assert new.env_cfg == spec.env_cfg == to_dict(cfg.env)
     # another run's config (other joint-velocity scale) is refused, naming the field
     other = TrainCfg(preset="test", env=EnvCfg(), runner=cfg.runner, num_envs=8)
     with pytest.raises(ValueError, match=r"policy_v1\.json: field 'obs_scale' differs from the env config"):

@@ -151,7 +151,9 @@ class Perturbation:
     mass_change: float = 0.0
     """Every link's mass and inertia x (1 + mass_change) (0.1: +10 %)."""
     latency_steps: int = 0
-    """Action latency in policy steps: the action applied at step t is the one computed at t - k (0 before)."""
+    """Action latency in policy steps: the action applied at step t is the one computed at t - k (0 before);
+    the observation's ``last_action`` stays the policy's own previous output, ``action_rate`` is of the
+    applied actions."""
     obs_noise: dict[str, float] = field(default_factory=dict)
     """Gaussian noise std per observation term (:data:`SENSOR_TERMS`), in the quantity's units, added
     before the observation's scale."""
@@ -560,7 +562,8 @@ def robustness_rows(
     ``push_start_s``. The latency row is 1 policy step (20 ms at 50 Hz). ``baseline`` adds the
     zero-action policy, unperturbed (the parameter-free row).
 
-    Returns rows: ``name``, ``survival`` (envs alive at the end / envs), ``falls``, ``trials`` (envs),
+    Returns rows: ``name``, ``survival`` (envs alive at the end / envs; ``survival_stand`` /
+    ``survival_walk`` of the standing / walking envs), ``falls``, ``trials`` (envs),
     ``fall_ub95`` (:func:`warploco.rl.gate.fall_upper_bound` of falls / trials), ``vel_err_ss`` and
     ``yaw_err_ss`` (mean over alive steps after ``settle_s``, except the push window and 1 s after it,
     of |v_xy - v*_xy| [m/s] and |yaw rate| [rad/s]; ``None`` with no such step), ``stand_drift``
@@ -597,10 +600,13 @@ def robustness_rows(
             return float(x[mm].mean()) if mm.any() else None
 
         falls = int(fell_env.sum())
+        n_walk = int(walk.sum())
         rows.append(
             {
                 "name": name,
                 "survival": 1.0 - falls / num_envs,
+                "survival_stand": 1.0 - int(fell_env[~walk].sum()) / max(1, num_envs - n_walk),
+                "survival_walk": 1.0 - int(fell_env[walk].sum()) / max(1, n_walk) if n_walk else None,
                 "falls": falls,
                 "trials": num_envs,
                 "fall_ub95": fall_upper_bound(falls, num_envs),
@@ -618,6 +624,8 @@ def format_robustness(rows: list[dict]) -> str:
     cols = (
         ("name", "s", 22),
         ("survival", ".3f", 8),
+        ("survival_stand", ".3f", 14),
+        ("survival_walk", ".3f", 13),
         ("falls", "d", 5),
         ("trials", "d", 6),
         ("fall_ub95", ".3f", 9),
