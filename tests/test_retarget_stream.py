@@ -72,10 +72,13 @@ def test_streamed_library_equals_the_in_memory_one(root, tmp_path, cpu):
     np.testing.assert_allclose(lib.metrics["kp_err_mean"], ref.metrics["kp_err_mean"], rtol=1e-6)
     assert [c["name"] for c in run.report["clips"]] == list(lib.clip_names)
     assert run.report["summary"]["clips"] == len(paths)
-    # loading and target building in a worker process (the GPU default) gives the same library
-    pooled = retarget.retarget_stream(paths, out=tmp_path / "pooled.npz", amass_root=root, config=small,
+    # loading and target building in a worker process and the per-clip post-processing in threads (the
+    # GPU defaults) give the same library and report
+    gpu_like = dataclasses.replace(retarget.RetargetConfig(), post_threads=2)
+    pooled = retarget.retarget_stream(paths, out=tmp_path / "pooled.npz", amass_root=root, config=gpu_like,
                                       device=cpu, progress=False, workers=1)  # fmt: skip
     np.testing.assert_array_equal(MotionLibrary.load(pooled.library).q, lib.q)
+    assert [c["kp_err_mean"] for c in pooled.report["clips"]] == [c["kp_err_mean"] for c in run.report["clips"]]
 
 
 class _Interrupted(Exception):

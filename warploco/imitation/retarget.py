@@ -181,6 +181,8 @@ class RetargetConfig:
     """Frames solved together (memory bound: about 2 kB per frame)."""
     cpu_threads: int = 0
     """On the CPU, batches solved side by side in threads (0: one per core; :func:`cpu_threads`)."""
+    post_threads: int = 0
+    """Threads for each batch's per-clip post-processing (0: by device, :func:`post_threads`)."""
     loader_workers: int = -1
     """Processes loading clips and building targets ahead of the solver in a streamed run (-1: by
     device, :func:`loader_workers`)."""
@@ -572,8 +574,8 @@ def _retarget_batch(clips: list[_Clip], model, geoms: quality.RobotGeoms, config
     ik_s = time.perf_counter() - t0
     q = np.clip(q, lo, hi)  # float32 -> float64 rounding may sit 1e-8 outside a limit
     points, low = ik.fk_lowest(model, geoms, np.concatenate([rp, rq, q], axis=1))
-    out = []
-    for c, s in zip(clips, sl, strict=True):
+
+    def finish(c: _Clip, s: slice):
         lift = np.maximum(-low[s], 0.0)  # lift frames whose lowest point is below the floor
         lift = np.maximum(lift, smooth(lift, 2.0 * max(config.smooth_sigma, 1.0)))
         root_pos = rp[s].copy()
@@ -587,7 +589,14 @@ def _retarget_batch(clips: list[_Clip], model, geoms: quality.RobotGeoms, config
         )  # fmt: skip
         if not np.all(np.isfinite(pts)):
             m = None
-        out.append((root_pos, rq[s], q[s], m))
+        return root_pos, rq[s], q[s], m
+
+    threads = post_threads(config, str(model.device), len(clips))
+    if threads > 1:  # beside a GPU: the per-clip NumPy work would otherwise keep it waiting
+        with ThreadPoolExecutor(max_workers=threads) as pool:
+            out = list(pool.map(finish, clips, sl))
+    else:
+        out = [finish(c, s) for c, s in zip(clips, sl, strict=True)]
     return out, ik_s
 
 
@@ -718,6 +727,17 @@ def loader_workers(config: RetargetConfig, device: str) -> int:
     if str(device).startswith("cpu"):
         return 0
     return max(0, min(8, len(os.sched_getaffinity(0)) - 1))
+
+
+def post_threads(config: RetargetConfig, device: str, nclips: int) -> int:
+    """Threads for the per-clip post-processing (lift, metrics) of a batch: ``config.post_threads``,
+    or by default 1 on the CPU (its cores already solve batches side by side) and up to 8 beside a GPU."""
+    import os
+
+    n = config.post_threads
+    if n <= 0:
+        n = 1 if str(device).startswith("cpu") else min(8, len(os.sched_getaffinity(0)))
+    return max(1, min(n, nclips))
 
 
 def cpu_threads(config: RetargetConfig, device: str, nclips: int) -> int:
