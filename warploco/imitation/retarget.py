@@ -1037,7 +1037,8 @@ def retarget_stream(
         pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
 
     def loaded():
-        """(path, ("ok", clip) | ("error", msg)) in order, at most max(16 per worker, 64) clips loaded ahead."""
+        """(path, ("ok", clip) | ("error", msg)) in order; at most max(64 per worker, 256) clips are
+        loaded ahead (they load while a batch is solved)."""
         if pool is None:
             for p in todo:
                 yield p, _load_prepared(p, *args)
@@ -1048,7 +1049,7 @@ def retarget_stream(
         it = iter(todo)
         for p in it:
             ahead.append((p, pool.submit(_load_prepared, p, *args)))
-            if len(ahead) >= max(16 * workers, 64):
+            if len(ahead) >= max(64 * workers, 256):
                 q, f = ahead.popleft()
                 yield q, f.result()
         while ahead:
