@@ -147,6 +147,7 @@ def main(argv=None) -> int:
     ap.add_argument("--no-real", action="store_true", help="synthetic clips only")
     ap.add_argument("--batch-frames", type=int, default=None, help="frames solved together (default: the config's)")
     ap.add_argument("--fps", type=float, default=50.0, help="output frame rate [Hz]")
+    ap.add_argument("--workers", type=int, default=None, help="loader processes (default: by device)")
     args = ap.parse_args(argv)
 
     import logging
@@ -187,7 +188,14 @@ def main(argv=None) -> int:
     cpu0 = cpu_seconds()
     t1 = time.perf_counter()
     run = retarget.retarget_stream(
-        paths, out=lib_path, amass_root=args.out / "clips", config=cfg, device=device, fps=args.fps, progress=True
+        paths,
+        out=lib_path,
+        amass_root=args.out / "clips",
+        config=cfg,
+        device=device,
+        fps=args.fps,
+        progress=True,
+        workers=args.workers,
     )
     wall = time.perf_counter() - t1
     cpu_s = cpu_seconds() - cpu0
@@ -225,6 +233,7 @@ def main(argv=None) -> int:
         "peak_rss_before_mb": rss0,
         "peak_gpu_mempool_mb": gpu_peak,
         "load": os.getloadavg(),
+        "loader_workers": retarget.loader_workers(cfg, str(device)) if args.workers is None else args.workers,
         "cpus": os.cpu_count(),
     }
     keys = ("kp_err_mean", "jerk", "jerk_30hz", "skate_floor_mean", "skate_share_0p5", "skate_share_1p0")
