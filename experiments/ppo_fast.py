@@ -15,10 +15,12 @@ The ``paper`` preset (its env, PPO and network settings; the repo's motion libra
    (train.py's training wall time), collection and update seconds per iteration (rsl-rl's own
    timers; collection ends with the env's log sync, so its GPU work is inside), the update's share,
    and env steps/s over the outer wall clock (logging and the end-of-call checkpoint included);
-3. at ``--profile-envs`` (default 8192 if listed, else the largest): one more PPO iteration per path
-   under ``torch.profiler`` (top ops by CUDA time, ranges ``ppo_act`` / ``env_step`` /
-   ``ppo_update``) written to ``profile_<path>_<num_envs>.txt``, with torch's host syncs counted per
-   phase (``torch.cuda.set_sync_debug_mode("warn")``; Warp's own syncs are not torch's and not counted).
+3. at ``--profile-envs`` (default 8192 if listed, else the largest): two more PPO iterations per
+   path under ``torch.profiler``: the whole iteration (ranges ``ppo_act`` / ``env_step`` /
+   ``ppo_update``, top ops by CUDA time, the env's kernels included; torch's host syncs counted per
+   phase with ``torch.cuda.set_sync_debug_mode("warn")``, Warp's own syncs not counted) in
+   ``profile_<path>_<n>_iteration.txt``, and the update alone (top ops of one PPO update by CUDA
+   time) in ``profile_<path>_<n>_update.txt``.
 
 ``ppo_fast.json`` under ``--out`` is rewritten after every measurement (a job cut short keeps what it
 measured); the table is printed last.
@@ -104,14 +106,37 @@ def measure(runner, *, warmup: int, iters: int, device: str) -> dict:
     }
 
 
-def profile(runner, *, device: str, out_txt: Path) -> dict:
-    """One PPO iteration under torch.profiler, with torch's host syncs counted per phase."""
+def _table(prof, cuda: bool, rows: int) -> str:
+    ka = prof.key_averages()
+    sort = "cpu_time_total"
+    if cuda:
+        sort = "device_time_total" if hasattr(ka[0], "device_time_total") else "cuda_time_total"
+    return ka.table(sort_by=sort, row_limit=rows)
+
+
+def _ranges(prof, cuda: bool, names: tuple[str, ...]) -> dict:
+    out = {}
+    for e in prof.key_averages():
+        if e.key in names:
+            dev_us = getattr(e, "device_time_total", getattr(e, "cuda_time_total", 0.0)) if cuda else 0.0
+            out[e.key] = {"calls": e.count, "cpu_ms": e.cpu_time_total / 1e3, "device_ms": dev_us / 1e3}
+    return out
+
+
+def profile(runner, *, device: str, out_dir: Path, stem: str) -> dict:
+    """Two PPO iterations under torch.profiler: the whole iteration (torch host syncs counted per
+    phase, ranges ``ppo_act`` / ``env_step`` / ``ppo_update``, top ops: env kernels included), then
+    the update alone (top ops of one PPO update by CUDA time)."""
     from torch.profiler import ProfilerActivity, record_function
+
+    from warploco.atomic import write_text_atomic
 
     cuda = device.startswith("cuda")
     alg, env = runner.alg, runner.env
+    acts = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if cuda else [])
     marks: dict[str, int] = collections.Counter()
     caught: list = []
+    update_prof: list = []
     orig_update, orig_act, orig_step = alg.update, alg.act, env.step
 
     def counted(name, fn):
@@ -124,12 +149,16 @@ def profile(runner, *, device: str, out_txt: Path) -> dict:
 
         return wrapper
 
-    alg.update, alg.act, env.step = (
-        counted("ppo_update", orig_update),
-        counted("ppo_act", orig_act),
-        counted("env_step", orig_step),
-    )
-    acts = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if cuda else [])
+    def update_alone():
+        with torch.profiler.profile(activities=acts) as prof_u:
+            with record_function("ppo_update"):
+                r = orig_update()
+            _sync(device)
+        update_prof.append(prof_u)
+        return r
+
+    alg.act, env.step = counted("ppo_act", orig_act), counted("env_step", orig_step)
+    alg.update = counted("ppo_update", orig_update)
     try:
         with warnings.catch_warnings(record=True) as caught_w:
             warnings.simplefilter("always")
@@ -145,41 +174,36 @@ def profile(runner, *, device: str, out_txt: Path) -> dict:
             finally:
                 if cuda:
                     torch.cuda.set_sync_debug_mode(0)
+        alg.act, env.step = orig_act, orig_step
+        alg.update = update_alone
+        runner.learn(1)
     finally:
         del alg.update, alg.act, env.step  # the instance wrappers; the class methods again
     syncs = [w for w in caught if "synchroniz" in str(w.message)]
     sites = collections.Counter(f"{Path(w.filename).name}:{w.lineno}" for w in syncs)
-    ka = prof.key_averages()
-    sort = "cpu_time_total"
-    if cuda:
-        sort = "device_time_total" if hasattr(ka[0], "device_time_total") else "cuda_time_total"
-    table = ka.table(sort_by=sort, row_limit=30)
-    ranges = {}
-    for e in ka:
-        if e.key in ("ppo_update", "ppo_act", "env_step"):
-            dev_us = getattr(e, "device_time_total", getattr(e, "cuda_time_total", 0.0)) if cuda else 0.0
-            ranges[e.key] = {"calls": e.count, "cpu_ms": e.cpu_time_total / 1e3, "device_ms": dev_us / 1e3}
     result = {
-        "wall_s": wall,
+        "iteration_wall_s": wall,
         "host_syncs_total": len(syncs) if cuda else None,
         "host_syncs_in_update": marks["ppo_update"] if cuda else None,
         "host_syncs_in_act": marks["ppo_act"] if cuda else None,
         "host_syncs_in_env_step": marks["env_step"] if cuda else None,
         "host_sync_sites": dict(sites.most_common(12)) if cuda else None,
-        "ranges": ranges,
-        "table": out_txt.name,
+        "ranges": _ranges(prof, cuda, ("ppo_update", "ppo_act", "env_step")),
+        "update_alone": _ranges(update_prof[0], cuda, ("ppo_update",)).get("ppo_update", {}),
+        "tables": [f"{stem}_iteration.txt", f"{stem}_update.txt"],
     }
     head = [
-        f"one PPO iteration, {runner.env.num_envs} envs, {type(alg).__name__} ({out_txt.stem})",
-        f"wall {wall:.3f} s; torch host syncs: {result['host_syncs_total']} (update {result['host_syncs_in_update']}, "
-        f"act {result['host_syncs_in_act']}, env step {result['host_syncs_in_env_step']}; CUDA only)",
+        f"{stem}: {runner.env.num_envs} envs, {type(alg).__name__}, cuda graphs {getattr(alg, '_use_graph', False)}",
+        f"iteration wall {wall:.3f} s; torch host syncs {result['host_syncs_total']} (update "
+        f"{result['host_syncs_in_update']}, act {result['host_syncs_in_act']}, env step "
+        f"{result['host_syncs_in_env_step']}; CUDA only, Warp's own syncs not counted)",
         f"sync sites: {result['host_sync_sites']}",
-        f"ranges: {json.dumps(ranges)}",
+        f"ranges: {json.dumps(result['ranges'])}",
         "",
     ]
-    from warploco.atomic import write_text_atomic
-
-    write_text_atomic(out_txt, "\n".join(head) + table + "\n")
+    write_text_atomic(out_dir / f"{stem}_iteration.txt", "\n".join(head) + _table(prof, cuda, 40) + "\n")
+    head_u = [f"{stem}: one PPO update alone, {json.dumps(result['update_alone'])}", ""]
+    write_text_atomic(out_dir / f"{stem}_update.txt", "\n".join(head_u) + _table(update_prof[0], cuda, 30) + "\n")
     return result
 
 
@@ -207,15 +231,20 @@ def format_table(res: dict) -> str:
             )
     if res.get("profile"):
         lines.append("")
-        lines.append(f"profile of one iteration at {res['profile_envs']} envs (files profile_<path>_<n>.txt):")
         lines.append(
-            f"{'path':<11} {'update ms (dev)':>16} {'update ms (cpu)':>16} {'syncs update':>13} {'syncs total':>12}"
+            f"profile at {res['profile_envs']} envs (profile_<path>_<n>_update.txt / _iteration.txt): "
+            "one update alone; torch host syncs in one iteration"
+        )
+        lines.append(
+            f"{'path':<11} {'update ms (dev)':>16} {'update ms (cpu)':>16} {'syncs update':>13} "
+            f"{'syncs act':>10} {'syncs total':>12}"
         )
         for path, p in res["profile"].items():
-            u = p["ranges"].get("ppo_update", {})
+            u = p["update_alone"]
             lines.append(
                 f"{path:<11} {u.get('device_ms', 0.0):>16.1f} {u.get('cpu_ms', 0.0):>16.1f} "
-                f"{str(p['host_syncs_in_update']):>13} {str(p['host_syncs_total']):>12}"
+                f"{str(p['host_syncs_in_update']):>13} {str(p['host_syncs_in_act']):>10} "
+                f"{str(p['host_syncs_total']):>12}"
             )
     return "\n".join(lines)
 
@@ -226,13 +255,13 @@ def main() -> None:
     p.add_argument("--num-envs", type=int, nargs="+", default=[4096, 8192, 16384])
     p.add_argument("--iters", type=int, default=5, help="timed PPO iterations per path and size")
     p.add_argument("--warmup", type=int, default=2, help="PPO iterations before timing (graph capture)")
-    p.add_argument("--paths", nargs="+", default=list(PATHS), choices=list(PATHS))
+    p.add_argument("--paths", nargs="+", default=None, choices=list(PATHS), help="default: all (--smoke: 3)")
     p.add_argument("--profile-envs", type=int, default=None, help="size to profile (0: none)")
     p.add_argument("--motions", type=Path, default=None, help="motion library (default: build the repo's set)")
     p.add_argument("--no-library", action="store_true", help="standing-pose prior, no motion library")
     p.add_argument("--bench-reps", type=int, default=20)
     p.add_argument("--bench-blocks", type=int, default=5)
-    p.add_argument("--smoke", action="store_true", help="tiny sizes (CPU check): 16 envs, 1+1 iterations")
+    p.add_argument("--smoke", action="store_true", help="tiny sizes (CPU check): 16 envs, 1+1 iterations, 3 paths")
     p.add_argument("--out", type=Path, required=True)
     a = p.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
@@ -240,6 +269,8 @@ def main() -> None:
         a.num_envs, a.iters, a.warmup, a.bench_reps, a.bench_blocks = [16], 1, 1, 2, 2
         a.no_library = a.no_library or a.motions is None
         torch.set_num_threads(1)  # small tensors on a few shared cores: threads only spin
+        a.paths = a.paths or ["stock", "fast", "fast_bf16"]  # on the CPU fast_eager and fast_tf32 = fast
+    a.paths = a.paths or list(PATHS)
     for name in ("iters", "warmup", "bench_reps", "bench_blocks"):
         if getattr(a, name) < 1:
             raise SystemExit(f"--{name.replace('_', '-')} must be >= 1, got {getattr(a, name)}")
@@ -312,7 +343,7 @@ def main() -> None:
             )  # fmt: skip
             save()
             if n == profile_envs:
-                res["profile"][path] = profile(runner, device=device, out_txt=a.out / f"profile_{path}_{n}.txt")
+                res["profile"][path] = profile(runner, device=device, out_dir=a.out, stem=f"profile_{path}_{n}")
                 save()
             _release(runner)
         del vec_env

@@ -108,10 +108,11 @@ class FastPPO(PPO):
 
     @contextmanager
     def _on_side_stream(self) -> Iterator[None]:
-        self._side.wait_stream(torch.cuda.current_stream())
+        main = torch.cuda.current_stream(self._side.device)
+        self._side.wait_stream(main)
         with torch.cuda.stream(self._side):
             yield
-        torch.cuda.current_stream().wait_stream(self._side)
+        main.wait_stream(self._side)
 
     # -- rollout ------------------------------------------------------------------------------------
 
