@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -78,3 +79,41 @@ def test_demo_runs_the_pipeline(tmp_path, capsys):
     assert summary["pretrain"]["loss_last"] < summary["pretrain"]["loss_first"]
     text = capsys.readouterr().out
     assert "[9/9] policy" in text and "open with" in text
+    # stage lines and one line per training run, not rsl-rl's 45-line banner per iteration (issue 22)
+    assert "Learning iteration" not in text and "Actor Model" not in text
+    assert text.count("      train train_scratch: update 2/2") == 1
+    # every listed file opens the way the list says
+    import torch
+
+    from warploco.export.rollout import load_rollout
+    from warploco.imitation.motion_lib import MotionLibrary
+    from warploco.rl.checkpoint import load_checkpoint
+
+    how = {Path(a["path"]).name: a["open_with"] for a in summary["artefacts"]}
+    assert how["actor.pt"].startswith("torch.load(path, weights_only=True)")
+    torch.load(tmp_path / "actor.pt", weights_only=True)
+    assert how["policy.pt"].startswith("torch.jit.load")
+    torch.jit.load(str(tmp_path / "policy.pt"))
+    assert how["motion_lib.npz"].startswith("warploco.imitation.motion_lib.MotionLibrary.load")
+    MotionLibrary.load(tmp_path / "motion_lib.npz")
+    assert how["rollout.npz"].startswith("warploco.export.rollout.load_rollout")
+    load_rollout(tmp_path / "rollout.npz")
+    ckpts = [a["path"] for a in summary["artefacts"] if Path(a["path"]).name.startswith("model_")]
+    assert ckpts and all(how[Path(c).name].startswith("warploco.rl.checkpoint.load_checkpoint") for c in ckpts)
+    for c in ckpts:
+        load_checkpoint(c)
+
+
+def test_demo_says_when_it_compiles_kernels(tmp_path, monkeypatch, capsys):
+    from warploco import demo
+
+    monkeypatch.setenv("WARPLOCO_WARP_CACHE", str(tmp_path / "cache"))
+    k = demo._KernelCache()
+    k.announce("motions")
+    assert "is empty: compiling kernels first" in capsys.readouterr().out
+    (tmp_path / "cache" / "1.19.0" / "wp_a").mkdir(parents=True)
+    (tmp_path / "cache" / "1.19.0" / "wp_b").mkdir()
+    assert k.note() == f"  [compiled 2 Warp kernel modules into {tmp_path / 'cache'}]"
+    assert k.note() == ""
+    k.announce("train")  # a warm cache: nothing said
+    assert capsys.readouterr().out == ""

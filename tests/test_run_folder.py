@@ -261,6 +261,7 @@ def test_init_files_are_checked_before_the_run_starts(run, tmp_path, caplog):
     msg = _one_error(caplog)
     assert "[512, 256, 128]" in msg and "train it with --preset paper" in msg
     assert not out.exists()
+    assert tr.preset_for_init(paper) == "paper"  # what `train --init` without --preset trains
 
 
 def test_os_errors_are_one_line_naming_the_path(monkeypatch, tmp_path, caplog):
@@ -284,3 +285,20 @@ def test_os_errors_are_one_line_naming_the_path(monkeypatch, tmp_path, caplog):
     monkeypatch.setattr(cli, "_commands", lambda: {"boom": read_only, "other": read_only})
     assert _cli(["boom"], caplog) == 2
     assert _one_error(caplog) == "/mnt/ro/run/model_2.pt: Read-only file system"
+
+
+def test_a_failure_after_the_env_is_built_leaves_nothing_behind(tmp_path, monkeypatch):
+    """A check that can only run on the built runner (here: the actor load) fails: no config.json,
+    run.json, lock or folder stays behind."""
+    from warploco.rl import init as rl_init
+
+    def bad_actor(runner, path, *, init_std):
+        raise ValueError(f"{path}: field 'actor_state_dict': does not fit")
+
+    monkeypatch.setattr(rl_init, "apply_pretrained_actor", bad_actor)
+    monkeypatch.setattr(tr, "check_init_file", lambda init, cfg: None)
+    out = tmp_path / "run"
+    with pytest.raises(ValueError, match="does not fit"):
+        tr.train(presets.get_preset("tiny"), run_dir=out, init=tmp_path / "actor.pt", device="cpu")
+    assert not out.exists()
+    assert tr.preset_for_init(tmp_path / "missing.pt") is None

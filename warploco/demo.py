@@ -28,9 +28,16 @@ from pathlib import Path
 log = logging.getLogger(__name__)
 
 STAGES = ("assets", "motions", "pretrain", "train", "eval", "plot", "usd", "video", "policy")
+OPEN_BY_NAME = {
+    "motion_lib.npz": "warploco.imitation.motion_lib.MotionLibrary.load (warploco train --motions)",
+    "rollout.npz": "warploco.export.rollout.load_rollout (warploco video / export-usd)",
+    "actor.pt": "torch.load(path, weights_only=True): a pretrained actor (warploco train --init)",
+    "policy.pt": "torch.jit.load (TorchScript; observation normalisation inside)",
+}
+"""How to open a file, by name (before :data:`OPEN_WITH`, by suffix)."""
 OPEN_WITH = {
-    ".npz": "numpy.load / warploco.export.rollout.load_rollout",
-    ".pt": "torch.load (warploco eval --checkpoint ...)",
+    ".npz": "numpy.load",
+    ".pt": "warploco.rl.checkpoint.load_checkpoint (warploco eval --checkpoint, --resume its folder)",
     ".csv": "any spreadsheet / pandas",
     ".png": "an image viewer",
     ".usda": "usdview (or pxr.Usd.Stage.Open)",
@@ -76,10 +83,15 @@ def run(*, device: str | None, out: Path, seed: int = 0, cfg: DemoCfg | None = N
     t0 = time.perf_counter()
     n = len(STAGES)
 
+    kernels = _KernelCache()
+
     def stage(k: int, msg: str) -> None:
         summary["stages"][STAGES[k]] = round(time.perf_counter() - t0, 1)
-        print(f"[{k + 1}/{n}] {STAGES[k]:<9} {msg}  ({time.perf_counter() - t0:.0f} s)", flush=True)
+        print(f"[{k + 1}/{n}] {STAGES[k]:<9} {msg}  ({time.perf_counter() - t0:.0f} s){kernels.note()}", flush=True)
+        if k + 1 < n:
+            kernels.announce(STAGES[k + 1])
 
+    kernels.announce(STAGES[0])
     stale = assets.stale_assets()
     summary["assets_up_to_date"] = not stale
     stage(0, "committed H1 assets match robot.py" if not stale else f"OUT OF DATE: {stale}")
@@ -149,18 +161,58 @@ def run(*, device: str | None, out: Path, seed: int = 0, cfg: DemoCfg | None = N
     return summary
 
 
+class _KernelCache:
+    """Says when Warp compiles kernels: before a stage that uses Warp while the kernel cache is empty
+    (a first run), and after each stage how many kernel modules it compiled into the cache."""
+
+    WARP_STAGES = ("motions", "pretrain", "train", "eval")
+
+    def __init__(self) -> None:
+        from warploco.warp_setup import warp_cache_dir
+
+        self.dir = warp_cache_dir()
+        self.count = self._modules()
+
+    def _modules(self) -> int:
+        return sum(1 for p in self.dir.glob("*/wp_*")) if self.dir.is_dir() else 0
+
+    def announce(self, stage: str) -> None:
+        if stage in self.WARP_STAGES and self.count == 0:
+            print(f"      (the Warp kernel cache {self.dir} is empty: compiling kernels first, once)", flush=True)
+
+    def note(self) -> str:
+        now = self._modules()
+        new, self.count = now - self.count, now
+        return f"  [compiled {new} Warp kernel modules into {self.dir}]" if new > 0 else ""
+
+
+def _train_progress(name: str):
+    """One line per training run: rewritten after every update on a terminal, printed once otherwise."""
+    import sys
+
+    tty = sys.stdout.isatty()
+
+    def show(runner, row) -> None:
+        last = runner.updates >= runner._learn_end or runner.stopped is not None
+        if not (tty or last):
+            return
+        line = (
+            f"      train {name}: update {runner.updates}/{runner._learn_end}, {row['env_steps']} env steps, "
+            f"return {row['mean_return']:.3g}, falls {row['fall_rate']:.2f}"
+        )
+        print(("\r" if tty else "") + line, end="\n" if last else "", flush=True)
+
+    return show
+
+
 def _pretrain(lib_path: Path, out: Path, cfg: DemoCfg, *, device: str, seed: int) -> dict:
     from warploco.imitation import dagger as _dagger
     from warploco.imitation import pretrain as _pre
-    from warploco.rl.presets import get_preset
 
-    tc = get_preset("tiny")
-    lib = _pre.load_library(lib_path, policy_dt=tc.env.policy_dt)
     pcfg = _pre.PretrainCfg(epochs=cfg.pretrain_epochs, seed=seed)
     dcfg = _dagger.DaggerCfg(rounds=cfg.dagger_rounds, num_envs=cfg.dagger_envs, epochs=5, horizon_s=1.0, seed=seed)
-    res = _dagger.pretrain(lib, pcfg, dcfg, env_cfg=tc.env, policy_cfg=tc.runner.policy, device=device, progress=False)
+    res, _ = _dagger.run(lib_path, out, pcfg, dcfg, preset="tiny", device=device, progress=False)
     ref = [h for h in res.log.history if h["stage"] == "reference"]  # eq. 1 on the reference pairs (epoch 0 on)
-    _pre.save_actor(out, res.actor, policy_cfg=tc.runner.policy, env_cfg=tc.env, meta={"motions": str(lib_path)})
     first, last = ref[0]["train"]["total"], ref[-1]["train"]["total"]
     held = ref[-1].get("heldout", {}).get("total")
     return {"loss_first": first, "loss_last": last, "loss_heldout_last": held, "path": str(out)}
@@ -178,7 +230,15 @@ def _train(run_dir: Path, lib_path: Path, init: Path | None, cfg: DemoCfg, *, de
         import shutil
 
         shutil.rmtree(run_dir)  # the demo starts afresh each time
-    return tr.train(tc, run_dir=run_dir, motions=lib_path, init=init, device=device, seed=seed)
+    return tr.train(
+        tc,
+        run_dir=run_dir,
+        motions=lib_path,
+        init=init,
+        device=device,
+        seed=seed,
+        progress=_train_progress(run_dir.name),
+    )
 
 
 def _plot(csvs: dict[str, Path], out: Path) -> None:
@@ -224,5 +284,6 @@ def _artefacts(out: Path) -> list[dict]:
     rows = []
     for p in sorted(out.rglob("*")):
         if p.is_file() and p.suffix in OPEN_WITH and "events" not in p.name and p.parent.name != "git":
-            rows.append({"path": str(p), "bytes": p.stat().st_size, "open_with": OPEN_WITH[p.suffix]})
+            how = OPEN_BY_NAME.get(p.name, OPEN_WITH[p.suffix])
+            rows.append({"path": str(p), "bytes": p.stat().st_size, "open_with": how})
     return rows
