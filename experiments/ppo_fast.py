@@ -34,6 +34,8 @@ import copy
 import gc
 import json
 import logging
+import shutil
+import tempfile
 import time
 import warnings
 from dataclasses import asdict
@@ -288,15 +290,17 @@ def main() -> None:
 
     device = resolve_device(a.device)
     a.out.mkdir(parents=True, exist_ok=True)
+    work = Path(tempfile.mkdtemp(prefix="ppo_fast_"))  # run folders (checkpoints), library: not results
     cfg = presets.get_preset("paper")
-    lib = None
+    lib, lib_name = None, None
     if a.no_library:
         cfg.env.prior.reference = "standing_pose"
     else:
+        lib_name = str(a.motions) if a.motions is not None else "the repo's default set (built here)"
         if a.motions is None:
             from warploco.imitation.default_set import build_default_library
 
-            a.motions = build_default_library(a.out / "default_motions.npz", device=device)
+            a.motions = build_default_library(work / "default_motions.npz", device=device)
         lib = MotionLibrary.load(a.motions)
     profile_envs = a.profile_envs if a.profile_envs is not None else (8192 if 8192 in a.num_envs else max(a.num_envs))
     res = {
@@ -305,7 +309,7 @@ def main() -> None:
         "torch": torch.__version__,
         "warp": wp.__version__,
         "preset": cfg.preset,
-        "motion_library": str(a.motions) if lib is not None else None,
+        "motion_library": lib_name,
         "num_steps_per_env": cfg.runner.num_steps_per_env,
         "ppo": {
             "epochs": cfg.runner.algorithm.num_learning_epochs,
@@ -332,7 +336,8 @@ def main() -> None:
         log.info("%d envs: env alone %.0f env steps/s, overhead %.1f %%", n, row.env_steps_per_s, row.overhead_pct)
         save()
         for path in a.paths:
-            runner = _runner(c, vec_env, path, a.out / "runs" / f"{path}_{n}")
+            run_dir = work / f"{path}_{n}"
+            runner = _runner(c, vec_env, path, run_dir)
             size["paths"][path] = r = measure(runner, warmup=a.warmup, iters=a.iters, device=device)
             r["algorithm"] = type(runner.alg).__name__
             r["cuda_graphs"] = bool(getattr(runner.alg, "_use_graph", False))  # off on the CPU
@@ -346,8 +351,10 @@ def main() -> None:
                 res["profile"][path] = profile(runner, device=device, out_dir=a.out, stem=f"profile_{path}_{n}")
                 save()
             _release(runner)
+            shutil.rmtree(run_dir, ignore_errors=True)
         del vec_env
         gc.collect()
+    shutil.rmtree(work, ignore_errors=True)
     print(format_table(res))
 
 
