@@ -284,3 +284,22 @@ def test_version1_sidecar_has_no_sim_settings(policy):
     old = dataclasses.replace(policy.spec, format_version=1, sim=None)
     with pytest.raises(ValueError, match=r"x\.json: field 'sim' is missing \(sidecar format_version 1\).*upgrade"):
         em.model_for(old, "x.json")
+
+
+def test_a_state_mujoco_resets_counts_as_a_fall(zero, model):
+    """C MuJoCo resets an MjData whose acceleration blows up (|qacc| > 1e10) to qpos0, upright: the engine must
+    read its warning as a non-finite state (the env's termination), not carry on from the reset pose."""
+    import copy
+
+    m = copy.copy(model)
+    m.opt.gravity[:] = [0.0, 0.0, -1.0e12]
+    r = em.rollout(zero, _command(model, 5, 2), dt_policy=0.02, seed=0, model=m)
+    assert r["fell"][0].all() and np.isnan(r["base_vel"][1:]).all()
+    d = mujoco.MjData(m)
+    em.initial_state(m, d, np.random.default_rng(0), {})
+    ok = mujoco.MjData(model)
+    em.initial_state(model, ok, np.random.default_rng(0), {})
+    assert not em.nonfinite_state([d, ok]).any()
+    mujoco.mj_step(m, d)  # warns and resets
+    d.qpos[:], d.qvel[:] = ok.qpos, ok.qvel  # a standing, finite state: only the warning tells
+    assert em.nonfinite_state([d, ok]).tolist() == [True, False]

@@ -10,7 +10,8 @@ MuJoCo Warp env's kernels:
   mean), the action is processed (NaN -> 0, clip), then ``decimation`` x (PD torque recomputed from
   that physics step's q, qd, clipped to the torque limits, ``mj_step``); then kinematics of the reached
   state (``mj_kinematics``, ``mj_comPos``, ``mj_comVel``, as the env's ``refresh_kinematics``) and the
-  quantities of the reached state are recorded:
+  quantities of the reached state are recorded (C MuJoCo resets an MjData whose state went non-finite and
+  warns; such a warning counts as a non-finite state, i.e. a fall, as in the env):
   ``base_vel`` (heading-frame vx, vy of the pelvis origin; world-z yaw rate, ``kernels/kinematics.py
   base_state``), ``hand_pos`` (hand sites minus the pelvis origin, heading frame, ``end_effectors``),
   ``foot_slip`` (mean horizontal speed of the foot sites whose foot has a floor contact with distance
@@ -315,6 +316,21 @@ def state_quantities(
     }
 
 
+_BAD_STATE_WARNINGS = (
+    mujoco.mjtWarning.mjWARN_BADQPOS,
+    mujoco.mjtWarning.mjWARN_BADQVEL,
+    mujoco.mjtWarning.mjWARN_BADQACC,
+)
+
+
+def nonfinite_state(datas: list[mujoco.MjData]) -> np.ndarray:
+    """(E,) bool: an env's qpos/qvel is non-finite, or C MuJoCo has reset its MjData for a bad qpos, qvel
+    or qacc (it warns and restarts from qpos0, which would otherwise pass for a standing robot)."""
+    qpos_ok = np.array([np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all() for d in datas], bool)
+    warned = np.array([any(d.warning[int(w)].number > 0 for w in _BAD_STATE_WARNINGS) for d in datas], bool)
+    return ~qpos_ok | warned
+
+
 # ----------------------------------------------------------------------------------------------
 # Initial states
 
@@ -358,6 +374,7 @@ def rollout(
     model: mujoco.MjModel | None = None,
     perturb: Perturbation | None = None,
     resets: dict | None = None,
+    env_offset: int = 0,
 ) -> dict[str, np.ndarray]:
     """Run ``policy`` on the goals ``command`` in C MuJoCo, one MjData per env (module docstring).
 
@@ -370,6 +387,8 @@ def rollout(
         perturb: Robustness perturbations (default: none).
         resets: Initial-state distribution overriding the sidecar's ``training.resets`` (same keys,
             e.g. ``joint_pos_noise_rad = 0`` for the exact standing pose).
+        env_offset: Index of the first env in the whole evaluation (env ``e``'s initial state is drawn
+            from the stream ``(seed, env_offset + e)``, so a run split into shards equals the whole).
 
     Returns: ``base_vel`` (T, E, 3), ``hand_pos`` (T, E, 6), ``foot_slip`` (T, E), ``action_rate`` (T, E),
     ``prior`` (T, E) NaN, ``fell`` (T, E) bool, with :class:`warploco.rl.gate.Trace`'s semantics;
@@ -398,10 +417,9 @@ def rollout(
     contact_max_dist = float(_training_entry(spec, "foot_contact_max_dist_m", 0.0))
     resets = {**_training_entry(spec, "resets", {}), **(resets or {})}
 
-    rng = np.random.default_rng(seed)
     datas = [mujoco.MjData(m) for _ in range(E)]
-    for d in datas:
-        initial_state(m, d, rng, resets, ids)
+    for e, d in enumerate(datas):  # one stream per env: the same env gets the same state in any shard
+        initial_state(m, d, np.random.default_rng([int(seed), int(env_offset) + e]), resets, ids)
     noise_rng = np.random.default_rng(perturb.noise_seed)
 
     na = spec.action_dim
@@ -411,6 +429,7 @@ def rollout(
     scale, clip = float(spec.action_scale), float(spec.action_clip)
     k_lat = int(perturb.latency_steps)
     qadr, dadr = ids.qadr, ids.dadr
+    neg_lim = -lim
 
     out = {
         "base_vel": np.full((T, E, 3), np.nan),
@@ -464,8 +483,9 @@ def rollout(
             tgt, qp, qv, ctrl = target[j], d.qpos, d.qvel, d.ctrl
             for _ in range(spec.decimation):
                 tau = kp * (tgt - qp[qadr]) - kd * qv[dadr]
-                tau[~np.isfinite(tau)] = 0.0
-                np.clip(tau, -lim, lim, out=ctrl)
+                if not np.isfinite(tau).all():
+                    tau[~np.isfinite(tau)] = 0.0
+                np.minimum(np.maximum(tau, neg_lim, out=tau), lim, out=ctrl)  # clip to the torque limits
                 mujoco.mj_step(m, d)
             mujoco.mj_kinematics(m, d)
             mujoco.mj_comPos(m, d)
@@ -477,7 +497,7 @@ def rollout(
         out["action_rate"][t, idx] = np.linalg.norm(applied - applied_last[idx], axis=1)
         applied_last[idx] = applied
         qpos = np.stack([d.qpos for d in live])
-        finite = np.isfinite(qpos).all(1) & np.isfinite(np.stack([d.qvel for d in live])).all(1)
+        finite = ~nonfinite_state(live)
         quat = _unit_quat(np.where(np.isfinite(qpos), qpos, 0.0))
         cos_t = 1.0 - 2.0 * (quat[:, 1] ** 2 + quat[:, 2] ** 2)
         fell = ~finite | (qpos[:, 2] < min_h) | (cos_t < cos_tilt)
