@@ -46,10 +46,7 @@ def train(
             at the end: RUN/eval_periodic.csv; steps-to-gate = the first pass confirmed by the next one.
         eval_envs: Envs of the periodic evaluation (>= 240 for the fall bound to be able to pass).
     """
-    from warploco.rl import distributed as wl_dist
     from warploco.rl import presets
-    from warploco.rl import train as _train
-    from warploco.warp_setup import resolve_device
 
     if time_limit_s is not None and not time_limit_s > 0:
         raise ValueError(f"--time-limit-s must be > 0 s, got {time_limit_s}")
@@ -67,6 +64,8 @@ def train(
             if motions is None and run["motions"] is not None:
                 motions = Path(run["motions"]["path"])
     if preset is None and init is not None:  # the network the actor was pretrained for
+        from warploco.rl import train as _train
+
         preset = _train.preset_for_init(init)
         if preset is not None:
             log.info("--init %s: an actor of the %s preset's network; training --preset %s", init, preset, preset)
@@ -82,6 +81,19 @@ def train(
             raise ValueError(f"--max-steps must be >= 1, got {max_steps}")
         cfg.max_env_steps = max_steps
     run_dir = resume or out or Path("runs/train") / f"{preset}-s{seed}"
+    # fail fast, before torch, rsl-rl and MuJoCo Warp are imported (tens of seconds on a busy machine):
+    # the memory the env count needs on one device (train() checks it again, per rank)
+    import os
+
+    from warploco.rl.resources import check_memory
+    from warploco.warp_setup import resolve_device
+
+    world = nproc if nproc > 1 else max(1, int(os.environ.get("WORLD_SIZE", "1")))
+    local = int(os.environ.get("LOCAL_RANK", "0"))
+    check_memory(cfg, -(-cfg.num_envs // world), resolve_device(device or (f"cuda:{local}" if world > 1 else None)))
+    from warploco.rl import distributed as wl_dist
+    from warploco.rl import train as _train
+
     rank = wl_dist.from_env()
     if nproc != 1:
         if nproc < 1 or rank is not None:
