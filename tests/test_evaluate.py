@@ -123,3 +123,18 @@ def test_eval_bad_arguments(tiny_run, tmp_path, caplog, extra, msg):
     assert exc.value.code == 2
     assert msg in caplog.text
     assert not list(tmp_path.iterdir())  # nothing written
+
+
+def test_mujoco_engine_shards_equal_one_process(tiny_run):
+    """The C MuJoCo engine split over 2 worker processes gives the same table as 1 process."""
+    kw = dict(engine="mujoco", num_envs=4, horizon_s=0.4)
+    one = ev.evaluate(tiny_run, **kw)
+    two = ev.evaluate(tiny_run, workers=2, **kw)
+    assert one.engine == "mujoco" and len(one.table) == len(two.table)
+    for r1, r2 in zip(one.table, two.table, strict=True):  # the policy's batch differs: float rounding only
+        assert r1.keys() == r2.keys()
+        for k, v in r1.items():
+            if isinstance(v, float):
+                assert r2[k] == pytest.approx(v, rel=1e-4, abs=1e-6), (r1["scenario"], k)
+            else:
+                assert r2[k] == v, (r1["scenario"], k)

@@ -175,6 +175,7 @@ def eval(  # noqa: A001 (the subcommand's name)
     out: Path | None = None,
     record: Path | None = None,
     record_envs: int = 4,
+    workers: int = 1,
 ) -> None:
     """Evaluate a policy on the seeded goal schedule; print the per-scenario table and the strict gate.
 
@@ -196,6 +197,7 @@ def eval(  # noqa: A001 (the subcommand's name)
             result goes beside it as strict JSON (.json).
         record: Also write a rollout .npz (qpos, body poses, goals, actions at 50 Hz) of the first envs (warp).
         record_envs: Envs in the rollout.
+        workers: Processes of the mujoco engine (the envs split among them; same result for any number).
     """
     from warploco.rl import evaluate as _eval
     from warploco.warp_setup import resolve_device
@@ -223,6 +225,7 @@ def eval(  # noqa: A001 (the subcommand's name)
         out_json=out.with_suffix(".json"),
         record=record,
         record_envs=record_envs,
+        workers=workers,
     )
     print(f"engine {r.engine}, {r.num_envs} envs x {r.horizon_s:g} s, ", end="")
     print(f"eval seed {r.seed} (training seed {r.train_seed})")

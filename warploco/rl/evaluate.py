@@ -325,6 +325,8 @@ class _Loaded:
     """device -> callable(TensorDict) -> actions (warp engine)."""
     deployed: object
     """() -> DeployedPolicy (mujoco engine)."""
+    source: tuple = (None, None)
+    """(checkpoint, policy_file): what a worker process loads again."""
 
 
 def _load_policy(checkpoint: Path | None, policy_file: Path | None) -> _Loaded:
@@ -366,6 +368,7 @@ def evaluate(
     record_envs: int = 4,
     num_reach_targets: int = 64,
     policy=None,
+    workers: int = 1,
 ) -> EvalResult:
     """Run the evaluation schedule; print nothing, return the table and the gate.
 
@@ -383,13 +386,18 @@ def evaluate(
         record: Write a rollout (``warploco.export.rollout``) of the first ``record_envs`` envs (warp engine).
         num_reach_targets: Size of the held-out reach set.
         policy: Callable obs-dict -> actions replacing the loaded one (tests; warp engine).
+        workers: Processes of the mujoco engine (envs split into contiguous shards; every env's
+            initial state has its own stream, so the result does not depend on this).
     """
+    if workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {workers}")
     if engine not in ("warp", "mujoco"):
         raise ValueError(f"--engine must be 'warp' or 'mujoco', got {engine!r}")
     if num_envs < 1:
         raise ValueError(f"--num-envs must be >= 1, got {num_envs}")
     loaded = _load_policy(checkpoint, policy_file)
     cfg, train_seed, where = loaded.env_cfg, loaded.train_seed, loaded.label
+    loaded.source = (checkpoint, policy_file)
     if seed is None:
         seed = eval_seed_for(train_seed if train_seed is not None else 0)
     check_eval_seed(seed, train_seed, where)
@@ -421,9 +429,7 @@ def evaluate(
                 fps=1.0 / dt,
             )
     else:
-        from warploco.rl import engine_mujoco
-
-        arrays = engine_mujoco.rollout(loaded.deployed(), schedule.command, dt_policy=dt, seed=seed)
+        arrays = _run_mujoco(loaded, schedule.command, dt, seed, workers)
         trace = Trace(
             dt=dt,
             scenario=schedule.scenario,
@@ -497,3 +503,37 @@ def _run_warp(loaded: _Loaded, cfg, schedule, seed, device, motions, record, rec
     if policy is None:
         policy = loaded.torch_actor(str(env.torch_device))
     return _warp_trace(env, actor_callable(policy, E), schedule, record, record_envs)
+
+
+def _mujoco_shard(source: tuple, command: np.ndarray, dt: float, seed: int, env_offset: int) -> dict:
+    """One worker's share of a mujoco-engine evaluation (loads the policy itself)."""
+    from warploco.export.deployed import DeployedPolicy
+    from warploco.rl import engine_mujoco
+
+    checkpoint, policy_file = source
+    pol = (
+        DeployedPolicy.from_checkpoint(checkpoint) if checkpoint is not None else DeployedPolicy.from_onnx(policy_file)
+    )
+    return engine_mujoco.rollout(pol, command, dt_policy=dt, seed=seed, env_offset=env_offset)
+
+
+def _run_mujoco(loaded: _Loaded, command: np.ndarray, dt: float, seed: int, workers: int) -> dict:
+    """The schedule in C MuJoCo, in ``workers`` processes over contiguous env shards."""
+    from warploco.rl import engine_mujoco
+
+    E = command.shape[1]
+    workers = min(workers, E)
+    if workers == 1:
+        return engine_mujoco.rollout(loaded.deployed(), command, dt_policy=dt, seed=seed)
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    bounds = np.linspace(0, E, workers + 1).round().astype(int)
+    ctx = mp.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        futs = [
+            pool.submit(_mujoco_shard, loaded.source, command[:, a:b], dt, seed, int(a))
+            for a, b in zip(bounds[:-1], bounds[1:], strict=True)
+        ]
+        parts = [f.result() for f in futs]
+    return {k: np.concatenate([p[k] for p in parts], axis=1) for k in parts[0]}
