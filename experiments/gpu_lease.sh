@@ -1,0 +1,79 @@
+#!/usr/bin/env bash
+# The GPU jobs of one lease, each a single `run` command of the device tool (<= 10 min), run from a
+# snapshot of a commit (`git archive HEAD` into .snap/, so uncommitted edits never travel into a
+# measurement). Each job writes its files into one tarball under $OUT (the tool returns <= 8 files).
+#
+#   bash experiments/gpu_lease.sh train SEED [TIME_LIMIT_S]   paper preset from scratch, periodic strict eval
+#                                                             every 10 M steps, final eval in MuJoCo Warp
+#                                                             and C MuJoCo (held-out seed) -> $OUT/train_sSEED.tgz
+#   bash experiments/gpu_lease.sh ppo_fast                    experiments/ppo_fast.py -> $OUT/ppo_fast.tgz
+#   bash experiments/gpu_lease.sh retarget [CLIPS]            experiments/retarget_bench.py -> $OUT/retarget.tgz
+#   bash experiments/gpu_lease.sh pretrain                    experiments/gpu_pretrain.py -> $OUT/pretrain.tgz
+#
+# Prerequisite on the machine: the staged site (. /tmp/site/env.sh). The motion set is built once per
+# machine into /tmp/lib/default.npz.
+set -uo pipefail
+job=${1:?usage: gpu_lease.sh train SEED | ppo_fast | retarget | pretrain}
+root=$(cd "$(dirname "$0")/.." && pwd)
+cd "$root"
+export PYTHONPATH=$root${PYTHONPATH:+:$PYTHONPATH} PYTHONUNBUFFERED=1 WARPLOCO_WARP_CACHE=/tmp/warp-cache
+: "${OUT:?OUT is not set (run this through the device tool)}"
+nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader
+git_rev=$(cat "$root/.snap_rev" 2>/dev/null || echo unknown)
+echo "tree: $git_rev"
+
+lib() {
+  [[ -f /tmp/lib/default.npz ]] || python -c "
+from warploco.imitation.default_set import build_default_library
+build_default_library('/tmp/lib/default.npz', device='cuda:0')"
+}
+
+pack() {  # pack a folder into $OUT/NAME.tgz (always, also after a failure)
+  local dir=$1 name=$2
+  echo "$git_rev" > "$dir/tree_rev.txt"
+  tar czf "$OUT/$name.tgz" -C "$dir" .
+  ls -la "$dir"
+}
+
+case $job in
+  train)
+    seed=${2:?seed}
+    limit=${3:-330}
+    o=/tmp/o_s$seed
+    mkdir -p "$o"
+    lib
+    timeout $((limit + 150)) python experiments/gpu_train.py --out "$o" --run /tmp/run_s$seed --preset paper \
+      --seed "$seed" --motions /tmp/lib/default.npz --time-limit-s "$limit" --eval-every 10e6 2>&1 | tee "$o/log.txt"
+    if [[ -f $o/checkpoint.pt ]]; then
+      timeout 150 python -m warploco.cli eval --checkpoint "$o/checkpoint.pt" --engine mujoco --num-envs 320 \
+        --workers 15 --out "$o/eval_mujoco.csv" 2>&1 | tail -16 | tee -a "$o/log.txt"
+    fi
+    pack "$o" "train_s$seed"
+    ;;
+  ppo_fast)
+    o=/tmp/o_ppo
+    mkdir -p "$o"
+    lib
+    timeout 540 python experiments/ppo_fast.py --device cuda:0 --out "$o" --motions /tmp/lib/default.npz 2>&1 | tee "$o/log.txt"
+    pack "$o" ppo_fast
+    ;;
+  retarget)
+    o=/tmp/o_rt
+    mkdir -p "$o"
+    timeout 540 python experiments/retarget_bench.py --device cuda:0 --clips "${2:-1000}" --out /tmp/rt_work 2>&1 \
+      | tail -80 | tee "$o/log.txt"
+    cp /tmp/rt_work/*.json "$o"/ 2>/dev/null  # bench.json and the report; not the clips or the library
+    pack "$o" retarget
+    ;;
+  pretrain)
+    o=/tmp/o_pre
+    mkdir -p "$o"
+    lib
+    timeout 540 python experiments/gpu_pretrain.py --out "$o" --motions /tmp/lib/default.npz 2>&1 | tee "$o/log.txt"
+    pack "$o" pretrain
+    ;;
+  *)
+    echo "gpu_lease.sh: unknown job $job" >&2
+    exit 2
+    ;;
+esac
