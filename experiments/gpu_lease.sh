@@ -6,6 +6,7 @@
 #   bash experiments/gpu_lease.sh train SEED [TIME_LIMIT_S]   paper preset from scratch, periodic strict eval
 #                                                             every 10 M steps, final eval in MuJoCo Warp
 #                                                             and C MuJoCo (held-out seed) -> $OUT/train_sSEED.tgz
+#   bash experiments/gpu_lease.sh committed                   the committed seed-0 ONNX policy in both engines
 #   bash experiments/gpu_lease.sh ppo_fast                    experiments/ppo_fast.py -> $OUT/ppo_fast.tgz
 #   bash experiments/gpu_lease.sh retarget [CLIPS]            experiments/retarget_bench.py -> $OUT/retarget.tgz
 #   bash experiments/gpu_lease.sh pretrain                    experiments/gpu_pretrain.py -> $OUT/pretrain.tgz
@@ -49,6 +50,17 @@ case $job in
         --workers 15 --out "$o/eval_mujoco.csv" 2>&1 | tail -16 | tee -a "$o/log.txt"
     fi
     pack "$o" "train_s$seed"
+    ;;
+  committed)  # the committed seed-0 policy (ONNX + v2 sidecar) in both engines, held-out seed
+    o=/tmp/o_committed
+    mkdir -p "$o"
+    lib
+    pol=experiments/results/2026-12-15-h100-paper-scratch/policy_seed0.onnx
+    timeout 200 python -m warploco.cli eval --policy $pol --engine warp --num-envs 1152 --device cuda:0 \
+      --motions /tmp/lib/default.npz --out "$o/eval_warp.csv" 2>&1 | tail -16 | tee "$o/log.txt"
+    timeout 200 python -m warploco.cli eval --policy $pol --engine mujoco --num-envs 320 --workers 15 \
+      --out "$o/eval_mujoco.csv" 2>&1 | tail -16 | tee -a "$o/log.txt"
+    pack "$o" committed
     ;;
   ppo_fast)
     o=/tmp/o_ppo
