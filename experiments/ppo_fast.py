@@ -215,7 +215,8 @@ def format_table(res: dict) -> str:
         f"{'num_envs':>9} {'path':<11} {'graphs':>6} {'env steps/s':>12} {'collect s/it':>13} {'update s/it':>12} "
         f"{'update %':>9} {'outer steps/s':>14}",
     ]
-    for n, size in res["sizes"].items():
+    sizes = sorted(res["sizes"].items(), key=lambda kv: int(kv[0]))
+    for n, size in sizes:
         for path, r in size.get("paths", {}).items():
             lines.append(
                 f"{n:>9} {path:<11} {'yes' if r['cuda_graphs'] else 'no':>6} {r['env_steps_per_s']:>12,.0f} "
@@ -225,7 +226,7 @@ def format_table(res: dict) -> str:
     lines.append("")
     lines.append("env alone vs raw mujoco_warp.step (same env, same worlds):")
     lines.append(f"{'num_envs':>9} {'env steps/s':>12} {'physics steps/s':>16} {'overhead %':>11}")
-    for n, size in res["sizes"].items():
+    for n, size in sizes:
         if "env" in size:
             e = size["env"]
             lines.append(
@@ -325,7 +326,9 @@ def main() -> None:
     def save() -> None:
         write_text_atomic(out_json, json.dumps(res, indent=2) + "\n")
 
-    for n in a.num_envs:
+    # the profiled size last: a profiler failure cannot cost a measurement
+    order = sorted(a.num_envs, key=lambda n: (n == profile_envs, a.num_envs.index(n)))
+    for n in order:
         size = res["sizes"].setdefault(str(n), {"paths": {}})
         c = copy.deepcopy(cfg)
         c.num_envs = n
@@ -348,7 +351,11 @@ def main() -> None:
             )  # fmt: skip
             save()
             if n == profile_envs:
-                res["profile"][path] = profile(runner, device=device, out_dir=a.out, stem=f"profile_{path}_{n}")
+                try:
+                    res["profile"][path] = profile(runner, device=device, out_dir=a.out, stem=f"profile_{path}_{n}")
+                except Exception as e:  # the measurements above are kept; say why the profile is missing
+                    log.exception("profile of %s at %d envs failed", path, n)
+                    res.setdefault("profile_errors", {})[path] = f"{type(e).__name__}: {e}"
                 save()
             _release(runner)
             shutil.rmtree(run_dir, ignore_errors=True)
