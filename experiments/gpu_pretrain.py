@@ -1,19 +1,22 @@
-"""Pretraining on the GPU (issue 9): FK bridge under a CUDA graph, training throughput, DAgger and the
-closed-loop (a)-(d) table at 4096 envs.
+"""Pretraining through the dynamics on the GPU (issue 17): training-step throughput and CUDA-graph status,
+dynamics-label throughput, the pretraining + corrective DAgger at ``--num-envs``, and the closed-loop
+table (``warploco track``'s rows) at ``--num-envs`` on the held-out clips and per clip kind.
 
-    python experiments/gpu_pretrain.py --out $OUT                       # on the GPU machine
-    python experiments/gpu_pretrain.py --device cpu --quick --out /tmp/x  # same code path, small, on a CPU
+    python experiments/gpu_pretrain.py --out $OUT                              # on the GPU machine
+    python experiments/gpu_pretrain.py --device cpu --smoke --out /tmp/x        # same code path, tiny, on a CPU
 
-1. FK bridge: forward + backward of :class:`warploco.imitation.fk_torch.TorchFk` captured in a
-   ``torch.cuda.graph`` and replayed; outputs and input gradients compared with an eager call.
-2. Training-step throughput (actor forward + FK + backward + Adam), pairs/s, at several batch sizes.
-3. :func:`warploco.imitation.dagger.pretrain` on the default motion set (synthetic + CMU, built with
-   ``build_default_library`` unless ``--motions`` is given): L_imit before/after, held-out loss,
-   DAgger rounds at ``--num-envs``.
-4. The closed-loop table (a) pretrained, (b) + DAgger, (c) zero action, (d) random init, on held-out
-   clips at ``--num-envs``.
+1. Training step (actor forward + linearised MuJoCo step + FK + eq. 1 + backward + Adam), pairs/s at
+   batch 4096 and 16,384, eager and captured in a ``torch.cuda.graph`` (the graph's status and its
+   max difference from eager are reported).
+2. Dynamics labels (C MuJoCo rollouts on the host's cores): pairs/s.
+3. :func:`warploco.imitation.dagger.run` (the one pretraining driver) on the default motion set
+   (synthetic + CMU BVH + the AMASS samples when present; ``--motions`` overrides): the exact eq. 1 loss
+   table with its parameter-free rows, DAgger rounds at ``--num-envs``, actor.pt under ``--out``.
+4. Closed-loop table (:func:`warploco.imitation.closed_loop.measure`) at ``--num-envs``: held-out clips,
+   then every clip per kind, rows zero_action / replay / extrapolate / actor (reference pairs) / actor
+   (+ corrective DAgger).
 
-Prints a short table last; writes ``gpu_pretrain.json`` (and ``actor.pt``) under ``--out``.
+Prints a short table last; writes ``gpu_pretrain.json`` under ``--out`` after every section.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import time
 import traceback
 from pathlib import Path
@@ -31,83 +35,92 @@ import torch
 log = logging.getLogger("gpu_pretrain")
 
 
-def fk_graph_check(device: str, n: int = 4096) -> dict:
-    from warploco.imitation.fk_torch import TorchFk
+def _synthetic_samples(n: int, device: str):
+    """``n`` training pairs with random values of the right shapes (throughput only)."""
+    from warploco import robot
+    from warploco.imitation import pretrain as P
 
-    fk = TorchFk(device=device)
-    tdev = fk.torch_device
-    g = torch.Generator(device="cpu").manual_seed(0)
-    rp = torch.randn(n, 3, generator=g).to(tdev)
-    rq = torch.nn.functional.normalize(torch.randn(n, 4, generator=g), dim=1).to(tdev)
-    jq = (0.3 * torch.randn(n, 19, generator=g)).to(tdev)
-    w = torch.randn(n, 4, 3, generator=g).to(tdev)
-
-    def step(a, b, c):
-        a, b, c = (x.detach().requires_grad_(True) for x in (a, b, c))
-        out = fk(a, b, c)
-        (out * w).sum().backward()
-        return out.detach(), a.grad, b.grad, c.grad
-
-    eager = step(rp, rq, jq)
-    res = {"n": n, "graph_captured": False}
-    if tdev.type == "cuda":
-        static = [x.clone() for x in (rp, rq, jq)]
-        s = torch.cuda.Stream()
-        s.wait_stream(torch.cuda.current_stream())
-        with torch.cuda.stream(s):
-            for _ in range(2):
-                step(*static)  # warm up (workspace allocation) outside the capture
-        torch.cuda.current_stream().wait_stream(s)
-        graph = torch.cuda.CUDAGraph()
-        with torch.cuda.graph(graph):
-            outs = step(*static)
-        graph.replay()
-        torch.cuda.synchronize()
-        res["graph_captured"] = True
-        res["graph_max_abs_diff"] = max(float((a - b).abs().max()) for a, b in zip(outs, eager, strict=True))
-        t0 = time.perf_counter()
-        for _ in range(100):
-            graph.replay()
-        torch.cuda.synchronize()
-        res["graph_fwd_bwd_samples_per_s"] = 100 * n / (time.perf_counter() - t0)
-    t0 = time.perf_counter()
-    for _ in range(20):
-        step(rp, rq, jq)
-    if tdev.type == "cuda":
-        torch.cuda.synchronize()
-    res["eager_fwd_bwd_samples_per_s"] = 20 * n / (time.perf_counter() - t0)
-    return res
+    g = np.random.default_rng(0)
+    na = robot.NUM_JOINTS
+    quat = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)) + g.normal(0, 0.05, (n, 4))
+    quat /= np.linalg.norm(quat, axis=1, keepdims=True)
+    q = robot.H1.default_joint_pos + g.normal(0, 0.2, (n, na))
+    return P.Samples.from_numpy(
+        P.torch_device(device), obs=g.normal(0, 1, (n, 72)), qpos=np.zeros((n, na + 7)), qvel=np.zeros((n, na + 6)),
+        q_ref=q, ee_ref=g.normal(0, 0.3, (n, 4, 3)), root_ref=quat, target0=q, q_bar=q, root_bar=quat,
+        jac=g.normal(0, 0.3, (n, 22, na)), clip=np.zeros(n), frame=np.zeros(n),
+    )  # fmt: skip
 
 
-def train_throughput(lib, device: str, batches: list[int], steps: int) -> list[dict]:
-    from warploco.config import EnvCfg
+def train_throughput(device: str, batches: list[int], steps: int) -> list[dict]:
     from warploco.imitation import pretrain as P
     from warploco.imitation.fk_torch import TorchFk
 
     cfg = P.PretrainCfg()
-    data = P.reference_samples(lib, list(range(lib.num_clips)), env_cfg=EnvCfg(), goal_lookahead=5, device=device)
-    actor = P.build_actor(device=P.torch_device(device))
-    P.set_normalizer(actor, data.obs, cfg.normalizer_min_std)
     fk = TorchFk(device=device)
-    opt = torch.optim.Adam(actor.parameters(), lr=1e-3)
     rows = []
     for b in batches:
-        idx = torch.randint(0, len(data), (steps, b), device=data.obs.device)
-        for k in range(steps + 3):
-            if k == 3:
-                if data.obs.is_cuda:
-                    torch.cuda.synchronize()
-                t0 = time.perf_counter()
-            batch = data.subset(idx[k % steps])
-            loss, _ = P.imitation_loss(actor, batch, fk, cfg, 0.25)
-            opt.zero_grad(set_to_none=True)
+        data = _synthetic_samples(b, device)
+        actor = P.build_actor(device=P.torch_device(device))
+        opt = torch.optim.Adam(actor.parameters(), lr=1e-4, capturable=data.obs.is_cuda)
+
+        def step(actor=actor, data=data, opt=opt):
+            loss, _ = P.imitation_loss(actor, data, fk, cfg, 0.25)
+            opt.zero_grad(set_to_none=False)
             loss.backward()
             opt.step()
+            return loss
+
+        sync = (lambda: torch.cuda.synchronize()) if data.obs.is_cuda else (lambda: None)  # noqa: E731
+        for _ in range(3):
+            step()
+        sync()
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            step()
+        sync()
+        row = {"batch_size": b, "eager_pairs_per_s": steps * b / (time.perf_counter() - t0), "graph_captured": False}
         if data.obs.is_cuda:
-            torch.cuda.synchronize()
-        rows.append({"batch_size": b, "samples_per_s": steps * b / (time.perf_counter() - t0)})
-        log.info("train step, batch %d: %.0f pairs/s", b, rows[-1]["samples_per_s"])
+            try:
+                s = torch.cuda.Stream()
+                s.wait_stream(torch.cuda.current_stream())
+                with torch.cuda.stream(s):
+                    for _ in range(3):
+                        step()
+                torch.cuda.current_stream().wait_stream(s)
+                graph = torch.cuda.CUDAGraph()
+                with torch.cuda.graph(graph):
+                    static_loss = step()
+                graph.replay()
+                sync()
+                t0 = time.perf_counter()
+                for _ in range(steps):
+                    graph.replay()
+                sync()
+                row.update(graph_captured=True, graph_pairs_per_s=steps * b / (time.perf_counter() - t0),
+                           graph_loss_finite=bool(torch.isfinite(static_loss)))  # fmt: skip
+            except Exception as exc:  # report the status, keep measuring
+                row["graph_error"] = f"{type(exc).__name__}: {exc}"
+        rows.append(row)
+        log.info("train step %s", row)
     return rows
+
+
+def label_throughput(lib, n: int) -> dict:
+    from warploco.config import EnvCfg
+    from warploco.imitation import pretrain as P
+
+    lab = P.Labeller.make(EnvCfg())
+    frames = np.arange(lib.num_frames)
+    last = (lib.clip_start + lib.clip_length - 1)[P.clip_of(lib, frames)]
+    frames = frames[frames < last][:n]
+    qpos, qvel = lib.qpos_qvel(frames)
+    t0 = time.perf_counter()
+    ex = P.label_states(lib, lab, frames, qpos, qvel, P.PretrainCfg())
+    wall = time.perf_counter() - t0
+    return {"pairs": len(frames), "threads": lab.dyn.nthread, "cpu_count": os.cpu_count(),
+            "pairs_per_s": len(frames) / wall,
+            "loss_mean": float(ex.loss.mean()), "loss_median": float(np.median(ex.loss))}  # fmt: skip
 
 
 def main() -> None:
@@ -118,21 +131,22 @@ def main() -> None:
     p.add_argument("--num-envs", type=int, default=4096)
     p.add_argument("--epochs", type=int, default=60)
     p.add_argument("--dagger", type=int, default=2)
-    p.add_argument("--dagger-epochs", type=int, default=5)
-    p.add_argument("--dagger-batch", type=int, default=8192)
-    p.add_argument("--quick", action="store_true", help="small sizes (CPU smoke run)")
+    p.add_argument("--dagger-epochs", type=int, default=10)
+    p.add_argument("--dagger-pairs", type=int, default=16384, help="visited states labelled per DAgger round")
+    p.add_argument("--horizon", type=float, default=10.0, help="closed-loop horizon [s]")
+    p.add_argument("--smoke", action="store_true", help="tiny sizes (CPU smoke run of the same code path)")
     args = p.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     from warploco.atomic import write_text_atomic
-    from warploco.config import EnvCfg
     from warploco.imitation import closed_loop, dagger, default_set
     from warploco.imitation import pretrain as P
-    from warploco.rl.config import PolicyCfg
     from warploco.warp_setup import resolve_device
 
     device = resolve_device(args.device)
-    if args.quick:
-        args.num_envs, args.epochs, args.dagger_epochs = min(args.num_envs, 16), min(args.epochs, 3), 1
+    batches, steps, label_n = [4096, 16384], 50, 4096
+    if args.smoke:
+        args.num_envs, args.epochs, args.dagger_epochs, args.dagger, args.dagger_pairs = 4, 2, 1, 1, 64
+        args.horizon, batches, steps, label_n = 0.3, [64, 256], 2, 32
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     name = torch.cuda.get_device_name(0) if device.startswith("cuda") else "cpu"
@@ -145,61 +159,77 @@ def main() -> None:
         except Exception as exc:  # keep the other measurements
             log.error("%s failed: %s", key, exc)
             res[key] = {"error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc()}
-        log.info("%s done in %.1f s", key, time.perf_counter() - t0)
+        res.setdefault("section_wall_s", {})[key] = time.perf_counter() - t0
         # after every section, so a job stopped at its time limit keeps what it measured
         write_text_atomic(out / "gpu_pretrain.json", json.dumps(res, indent=2, default=_default) + "\n")
 
     motions = args.motions or default_set.build_default_library(out / "lib.npz", device=device)
     lib = P.load_library(motions)
-    section("fk_graph", lambda: fk_graph_check(device, 256 if args.quick else 4096))
-    section("train_throughput", lambda: train_throughput(lib, device, [512, 4096, 16384], 5 if args.quick else 50))
+    if args.smoke:  # two short clips of each kind present
+        keep = []
+        for kind in closed_loop.KINDS:
+            keep += [c for c in range(lib.num_clips) if closed_loop.clip_kind(lib, c) == kind][:2]
+        lib = _subset(lib, sorted(keep), max_frames=12)
+        motions = lib.save(out / "lib_smoke.npz")
+    res["clips"] = {n: closed_loop.clip_kind(lib, c) for c, n in enumerate(lib.clip_names)}
+    section("train_throughput", lambda: train_throughput(device, batches, steps))
+    section("label_throughput", lambda: label_throughput(lib, label_n))
 
     def run_pretrain():
-        cfg = P.PretrainCfg(epochs=args.epochs)
+        cfg = P.PretrainCfg(epochs=args.epochs, noise_copies=0 if args.smoke else 2)
         dcfg = dagger.DaggerCfg(rounds=args.dagger, num_envs=args.num_envs, epochs=args.dagger_epochs,
-                                batch_size=args.dagger_batch)  # fmt: skip
-        r = dagger.pretrain(lib, cfg, dcfg, device=device, progress=False)
-        P.save_actor(out / "actor.pt", r.actor, policy_cfg=PolicyCfg(), env_cfg=EnvCfg(), meta={"rounds": r.rounds})
-        ref = [h for h in r.log.history if h["stage"] == "reference"]
-        ccfg = closed_loop.ClosedLoopCfg(num_envs=args.num_envs)
-        pols = closed_loop.standard_policies(r.actor_reference, r.actor if args.dagger else None)
+                                max_pairs=args.dagger_pairs, horizon_s=1.0 if args.smoke else 2.0)  # fmt: skip
+        r, report = dagger.run(motions, out / "actor.pt", cfg, dcfg, preset="paper", device=device, progress=False)
+        ccfg = closed_loop.ClosedLoopCfg(num_envs=args.num_envs, horizon_s=args.horizon)
+        actors = {"actor (reference pairs)": r.actor_reference}
+        if args.dagger:
+            actors["actor (+ corrective DAgger)"] = r.actor
         t0 = time.perf_counter()
-        rows = closed_loop.measure(lib, pols, r.heldout_clips, ccfg, device=device)
-        return {
-            "heldout_clips": r.heldout_clips,
-            "before": ref[0],
-            "after_reference": ref[-1],
-            "final": r.log.history[-1],
-            "reference_stage_samples_per_s": None,  # overwritten by the last stage; see train_throughput
-            "dagger_rounds": r.rounds,
-            "pretrain_wall_s": r.wall_s,
-            "closed_loop": rows,
-            "closed_loop_wall_s": time.perf_counter() - t0,
-        }
+        held = closed_loop.measure(lib, actors, ccfg, clips=r.heldout_clips, device=device) if r.heldout_clips else []
+        every = closed_loop.measure(lib, actors, ccfg, device=device)
+        return {"report": report, "closed_loop_heldout": held, "closed_loop_all": every,
+                "closed_loop_wall_s": time.perf_counter() - t0}  # fmt: skip
 
     section("pretrain", run_pretrain)
 
     print(f"\n== gpu_pretrain on {name} ({device}) ==")
-    fkg = res.get("fk_graph", {})
-    rate = fkg.get("graph_fwd_bwd_samples_per_s", fkg.get("eager_fwd_bwd_samples_per_s", 0.0))
-    print(f"FK bridge: graph captured {fkg.get('graph_captured')}, max |graph - eager| "
-          f"{fkg.get('graph_max_abs_diff')}, fwd+bwd {rate:.3g} samples/s")  # fmt: skip
-    for row in res.get("train_throughput", []) if isinstance(res.get("train_throughput"), list) else []:
-        print(f"train step batch {row['batch_size']:>6}: {row['samples_per_s']:>12.0f} pairs/s")
+    tt = res.get("train_throughput")
+    for row in tt if isinstance(tt, list) else []:
+        g = f"{row['graph_pairs_per_s']:.0f}" if "graph_pairs_per_s" in row else row.get("graph_error", "n/a")
+        print(f"train step batch {row['batch_size']:>6}: eager {row['eager_pairs_per_s']:>10.0f} pairs/s, "
+              f"CUDA graph {row['graph_captured']} ({g} pairs/s)")  # fmt: skip
+    lt = res.get("label_throughput", {})
+    if "pairs_per_s" in lt:
+        print(f"dynamics labels: {lt['pairs_per_s']:.0f} pairs/s on {lt['threads']} threads")
     pre = res.get("pretrain", {})
-    if "closed_loop" in pre:
-        b, a = pre["before"], pre["after_reference"]
-        bt, at = b["train"]["total"], a["train"]["total"]
-        bh, ah = b["heldout"].get("total", float("nan")), a["heldout"].get("total", float("nan"))
-        print(f"L_imit train {bt:.4f} -> {at:.5f} ({bt / at:.0f}x); held-out {bh:.4f} -> {ah:.5f}")
-        print(closed_loop.format_table(pre["closed_loop"], title=f"closed loop, {args.num_envs} envs"))
+    if "report" in pre:
+        print(P.format_loss_table(pre["report"]["loss_table"]))
+        if pre["closed_loop_heldout"]:
+            print(closed_loop.format_table(pre["closed_loop_heldout"], title=f"held-out clips, {args.num_envs} envs"))
+        print(closed_loop.format_table(pre["closed_loop_all"], title=f"every clip by kind, {args.num_envs} envs"))
     elif "error" in pre:
         print("pretrain failed:", pre["error"])
+
+
+def _subset(lib, clips: list[int], *, max_frames: int):
+    """The first ``max_frames`` frames of ``clips`` as a new library (smoke runs)."""
+    from warploco.imitation.motion_lib import MotionLibrary
+
+    idx = [np.arange(lib.clip_start[c], lib.clip_start[c] + min(max_frames, lib.clip_length[c])) for c in clips]
+    cat = np.concatenate(idx)
+    return MotionLibrary.from_trajectories(
+        fps=lib.fps, clip_names=[lib.clip_names[c] for c in clips], clip_sources=[lib.clip_sources[c] for c in clips],
+        clip_length=[len(i) for i in idx], q=lib.q[cat], root_pos=lib.root_pos[cat], root_quat=lib.root_quat[cat],
+        clip_formats=[lib.clip_formats[c] for c in clips] if lib.clip_formats else (),
+        clip_rigs=[lib.clip_rigs[c] for c in clips] if lib.clip_rigs else (),
+    )  # fmt: skip
 
 
 def _default(x):
     if isinstance(x, (np.integer, np.floating)):
         return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
     return str(x)
 
 

@@ -9,17 +9,24 @@ import torch
 from test_rl_init import small_library
 
 from warploco import cli, robot
+from warploco import rotations as rot
 from warploco.config import EnvCfg
-from warploco.imitation import closed_loop
 from warploco.imitation import dagger as D
 from warploco.imitation import pretrain as P
+from warploco.imitation.fk_torch import TorchFk
+from warploco.imitation.motion_lib import MotionLibrary
 from warploco.kernels import commands as k_cmd
 from warploco.kernels import observations as k_obs
 
 
 @pytest.fixture(scope="module")
 def lib():
-    return small_library()
+    return small_library(n=20)
+
+
+@pytest.fixture(scope="module")
+def lab():
+    return P.Labeller.make(EnvCfg())
 
 
 @pytest.fixture(scope="module")
@@ -27,7 +34,8 @@ def lib_path(lib, tmp_path_factory):
     return lib.save(tmp_path_factory.mktemp("pre") / "lib.npz")
 
 
-def test_goals_and_last_action(lib):
+def test_goals_and_last_action():
+    lib = small_library()
     frames = np.array([0, 10, 59, 60, 119])  # clip starts, a middle frame, a clip's last frame
     g = P.reference_goals(lib, frames, lookahead=5)
     assert g.shape == (5, k_cmd.COMMAND_DIM)
@@ -48,54 +56,80 @@ def test_goals_and_last_action(lib):
     np.testing.assert_allclose(a[3], (lib.q[60] - robot.H1.default_joint_pos) / 0.25)  # clip start: own frame
 
 
-def test_reference_states_in_the_env_give_the_dataset_observations(lib):
-    """The env, put in a reference state by ReferenceRollout, observes exactly what the dataset holds,
-    and its end effectors are the library's (pelvis-relative, heading frame)."""
-    roll = D.ReferenceRollout(lib, 8, "cpu")
-    frames = np.array([0, 5, 30, 58, 60, 75, 121, 150])
+def test_reference_states_in_the_env_give_the_dataset_observations(lib, lab):
+    """The env, put in a reference state by ReferenceRollout, observes what the dataset holds (the last
+    action aside: the dataset's is the dynamics label of frame t - 1), its end effectors are the
+    library's, and a recorded step returns the states it acted in."""
+    roll = D.ReferenceRollout(lib, 6, "cpu")
+    frames = np.array([0, 5, 18, 20, 33, 45])
     roll.start(frames)
-    s = P.reference_samples(lib, [0, 1, 2], env_cfg=EnvCfg(), goal_lookahead=5)
+    s, labels = P.reference_samples(lib, [0, 1, 2], env_cfg=EnvCfg(), cfg=P.PretrainCfg(), labeller=lab)
     order = np.concatenate([np.arange(lib.clip_start[c], lib.clip_start[c] + lib.clip_length[c] - 1) for c in range(3)])
     rows = [int(np.nonzero(order == f)[0][0]) for f in frames]
-    torch.testing.assert_close(roll.env.obs["policy"], s.obs[rows], rtol=0, atol=1e-6)
+    la = k_obs.POLICY_SLICES["last_action"]
+    keep = np.r_[0 : la.start, la.stop : k_obs.POLICY_OBS_DIM]
+    torch.testing.assert_close(roll.env.obs["policy"][:, keep], s.obs[rows][:, keep], rtol=0, atol=1e-5)
+    # last action = label of the previous frame (a clip's first frame: its own)
+    prev = [r if f in lib.clip_start else r - 1 for r, f in zip(rows, frames, strict=True)]
+    want = (labels.lin.target[prev] - robot.H1.default_joint_pos) / 0.25
+    np.testing.assert_allclose(s.obs[rows][:, la].numpy(), want, atol=1e-4)
     import warp as wp
 
     ee = wp.to_torch(roll.env.ee_pos_h).numpy()
     np.testing.assert_allclose(ee, lib.end_effectors_heading()[frames], atol=1e-4)
     torch.testing.assert_close(s.q_ref[rows], torch.as_tensor(lib.q[frames + 1], dtype=torch.float32))
-
-    # One recorded step: the pairs are the start observations relabelled with frame f0 + 1, the FK
-    # root the simulated (here: reference) tilt, zero tilt error at the start.
     res = roll.run(D.actor_policy(P.build_actor()), 1, record=True)
-    pairs = res.samples()
-    assert len(pairs) == 8
-    torch.testing.assert_close(pairs.obs, s.obs[rows])
-    torch.testing.assert_close(pairs.q_ref, s.q_ref[rows])
-    torch.testing.assert_close(pairs.fk_quat, s.fk_quat[rows], atol=1e-3, rtol=0)  # tilt of f0 vs f0 + 1
-    assert float(pairs.tilt_err_sq.max()) < 1e-10
+    vis = res.samples()
+    assert vis["obs"].shape == (6, k_obs.POLICY_OBS_DIM) and vis["frame"].tolist() == frames.tolist()
+    np.testing.assert_allclose(vis["qpos"].numpy(), lib.qpos_qvel(frames)[0], atol=1e-5)
 
 
-def test_pretraining_lowers_the_loss_tenfold_and_dagger_adds_pairs(lib):
-    cfg = P.PretrainCfg(epochs=25, holdout_clips=("c1",))
-    res = D.pretrain(lib, cfg, D.DaggerCfg(rounds=1, num_envs=8, horizon_s=0.3, epochs=2), progress=False)
-    hist = res.log.history
-    ref = [h for h in hist if h["stage"] == "reference"]
-    assert len(ref) == cfg.epochs + 1 and res.heldout_clips == ["c1"]
-    assert ref[0]["train"]["total"] > 10 * ref[-1]["train"]["total"]
-    assert ref[-1]["heldout"]["total"] < ref[0]["heldout"]["total"]
-    assert set(ref[-1]["train"]) == {"total", "q", "e", "r"} and ref[-1]["train"]["r"] == 0.0
+def family_library(n=20, clips=4, fps=50.0) -> MotionLibrary:
+    """Clips of one motion family: the same joint pattern at other phases, speeds and turn rates."""
+    q, pos, quat = [], [], []
+    phase = np.random.default_rng(0).uniform(0, 2 * np.pi, robot.NUM_JOINTS)
+    for c in range(clips):
+        t = np.arange(n) / fps
+        pos.append(np.stack([(0.3 + 0.2 * c) * t, 0 * t, np.full(n, robot.standing_height())], -1))
+        quat.append(rot.axis_angle_to_quat(np.stack([0 * t, 0 * t, 0.2 * c * t], -1)))
+        q.append(robot.H1.default_joint_pos + 0.2 * np.sin(2 * np.pi * 1.2 * t[:, None] + phase + 0.5 * c))
+    return MotionLibrary.from_trajectories(
+        fps=fps, clip_names=[f"c{c}" for c in range(clips)], clip_sources=[f"c{c}.npz" for c in range(clips)],
+        clip_length=[n] * clips, q=np.concatenate(q), root_pos=np.concatenate(pos), root_quat=np.concatenate(quat),
+    )  # fmt: skip
+
+
+def test_pretraining_through_the_dynamics_beats_extrapolation_on_heldout_clips():
+    """Eq. 1 on the MuJoCo next state, held-out clip (same motion family, another speed / turn / phase):
+    the pretrained actor beats q_t + dt qd_t and every other parameter-free row; the root term has a
+    gradient; DAgger adds corrective pairs. (Across unrelated motions, small_library's random phases per
+    clip, the tiny actor does not generalise: that is measured on the real library, not asserted here.)"""
+    lib = family_library()
+    cfg = P.PretrainCfg(epochs=40, batch_size=64, holdout_clips=("c1",), noise_copies=2)
+    res = D.pretrain(lib, cfg, D.DaggerCfg(rounds=1, num_envs=4, horizon_s=0.2, epochs=2), progress=False)
+    table = {r["predictor"]: r for r in res.loss_table}
+    assert set(D.P.BASELINES) | {"expert", "actor (reference pairs)", "actor (+ corrective DAgger)"} == set(table)
+    held = {k: v["heldout"]["total"] for k, v in table.items()}
+    assert held["actor (reference pairs)"] < held["extrapolate"], held
+    assert held["actor (reference pairs)"] < min(held[b] for b in D.P.BASELINES), held
+    ref = [h for h in res.log.history if h["stage"] == "reference"]
+    assert ref[-1]["train"]["total"] < 0.5 * ref[0]["train"]["total"]
     (rnd,) = res.rounds
     assert rnd["pairs_added"] > 0 and rnd["pairs_total"] == res.num_reference_pairs + rnd["pairs_added"]
-    assert any(h["stage"] == "dagger1" for h in hist)
-    # The pre-DAgger copy is a different network from the final actor.
-    obs = P.reference_samples(lib, [0], env_cfg=EnvCfg(), goal_lookahead=5).obs
-    with torch.no_grad():
-        assert not torch.equal(P.act(res.actor, obs), P.act(res.actor_reference, obs))
+    # The root term of eq. 1 moves the actor: its gradient is not zero.
+    fk = TorchFk(device="cpu")
+    data, _ = P.reference_samples(lib, [0], env_cfg=EnvCfg(), cfg=cfg, labeller=P.Labeller.make(EnvCfg()))
+    actor = res.actor
+    actor.zero_grad()
+    _, terms = P.imitation_loss(actor, data, fk, cfg, 0.25)
+    terms["r"].backward()
+    g = sum(float(p.grad.abs().sum()) for p in actor.parameters() if p.grad is not None)
+    assert g > 0.0
 
 
-def test_checkpoint_round_trip(lib, tmp_path):
+def test_checkpoint_round_trip(tmp_path):
     actor = P.build_actor()
-    obs = P.reference_samples(lib, [0], env_cfg=EnvCfg(), goal_lookahead=5).obs
+    obs = torch.randn(16, k_obs.POLICY_OBS_DIM, generator=torch.Generator().manual_seed(0))
     P.set_normalizer(actor, obs, 0.05)
     path = P.save_actor(tmp_path / "a.pt", actor, policy_cfg=D.PolicyCfg(), env_cfg=EnvCfg(), meta={"x": 1})
     ckpt = P.load_actor_checkpoint(path)
@@ -108,6 +142,21 @@ def test_checkpoint_round_trip(lib, tmp_path):
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match=r"junk\.pt: field '<file>'"):
         P.load_actor_checkpoint(tmp_path / "junk.pt")
+
+
+def test_layering_actor_below_both_stages():
+    """warploco.actor imports neither stage; imitation.pretrain does not import rl.init / rl.checkpoint."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; import warploco.actor; "
+        "assert not any(m.startswith('warploco.imitation') for m in sys.modules), 'actor imports imitation'; "
+        "assert 'warploco.rl.init' not in sys.modules and 'warploco.rl.checkpoint' not in sys.modules; "
+        "import warploco.imitation.pretrain; "
+        "assert 'warploco.rl.init' not in sys.modules and 'warploco.rl.checkpoint' not in sys.modules"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
 
 
 def _rewrite(src, dst, **changes):
@@ -146,17 +195,18 @@ def test_bad_libraries_are_refused(lib_path, tmp_path):
 
 def test_cli_pretrain_writes_actor_report_and_table(lib_path, tmp_path, capsys):
     out = tmp_path / "run" / "actor.pt"
-    args = ["pretrain", "--motions", str(lib_path), "--out", str(out), "--device", "cpu", "--epochs", "3",
-            "--holdout", "c2", "--dagger", "1", "--dagger-envs", "4", "--dagger-epochs", "1", "--dagger-horizon", "0.2",
-            "--closed-loop-envs", "4", "--closed-loop-horizon", "0.3", "--no-progress"]  # fmt: skip
+    args = ["pretrain", "--motions", str(lib_path), "--out", str(out), "--device", "cpu", "--epochs", "2",
+            "--holdout", "c2", "--dagger", "1", "--dagger-envs", "2", "--dagger-epochs", "1", "--dagger-horizon", "0.1",
+            "--closed-loop-envs", "2", "--closed-loop-horizon", "0.1", "--no-progress"]  # fmt: skip
     cli.main(args)
     printed = capsys.readouterr().out
-    assert "heldout total" in printed and "(c) zero action" in printed and "(b) pretrained + DAgger" in printed
+    assert "heldout total" in printed and "extrapolate" in printed and "actor (+ corrective DAgger)" in printed
     report = json.loads(out.with_suffix(".report.json").read_text())
-    assert report["heldout_clips"] == ["c2"] and len(report["closed_loop"]) == 4
+    assert report["heldout_clips"] == ["c2"]
+    rows = report["closed_loop"]
+    assert [r["policy"] for r in rows] == ["zero_action", "replay", "extrapolate", "actor (reference pairs)",
+                                          "actor (+ corrective DAgger)"]  # fmt: skip
     assert P.load_actor_checkpoint(out)["meta"]["dagger_rounds"][0]["round"] == 1
     assert P.load_actor_checkpoint(out.with_name("actor_reference.pt"))
+    assert {r["predictor"] for r in report["loss_table"]} >= {"zero_action", "copy", "extrapolate", "replay"}
     assert not list(out.parent.glob("*.tmp"))
-    rows = report["closed_loop"]
-    table = closed_loop.format_table(rows).splitlines()
-    assert len(table) == 2 + 4 + 1 and table[-1].endswith("errors over the first 0.30 s)")

@@ -48,11 +48,11 @@ def small_library(n=60, clips=3, fps=50.0) -> MotionLibrary:
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory):
     lib = small_library()
-    res = pretrain(lib, P.PretrainCfg(epochs=3, holdout_clips=("c2",)), progress=False)
+    res = pretrain(lib, P.PretrainCfg(epochs=3, holdout_clips=("c2",), noise_copies=0), progress=False)
     path = tmp_path_factory.mktemp("init") / "actor.pt"
     P.save_actor(path, res.actor, policy_cfg=PolicyCfg(), env_cfg=EnvCfg(), meta={})
     env = RslRlVecEnv(H1GoalEnv(EnvCfg(), NUM_ENVS, "cpu", motion_lib=lib))
-    obs = P.reference_samples(lib, [0, 1, 2], env_cfg=EnvCfg(), goal_lookahead=5).obs
+    obs = res.actor.obs_normalizer._mean + torch.randn(64, 72, generator=torch.Generator().manual_seed(0))
     return lib, res.actor, path, env, obs
 
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import logging
 from pathlib import Path
 
@@ -26,14 +25,16 @@ def pretrain(
     seed: int = 0,
     progress: bool = True,
     preset: str = "paper",
+    noise_copies: int = 2,
 ) -> None:
-    """Pretrain the actor on a motion library with the differentiable tracking loss (eq. 1), optionally
-    with DAgger rounds in the batched env; write OUT (actor.pt) and OUT's .report.json, print the losses.
+    """Pretrain the actor on a motion library with eq. 1 on the state the action produces (the policy step
+    differentiated through C MuJoCo, linearised around dynamics labels), optionally with DAgger rounds
+    (corrective expert) in the batched env; write OUT (actor.pt) and OUT's .report.json, print the losses.
 
     Args:
         motions: Motion library (.npz, `warploco retarget`).
         out: Actor checkpoint to write (.pt); with --dagger, the pre-DAgger actor goes to OUT_reference.pt.
-        dagger: DAgger rounds (closed-loop rollouts from reference states, relabelled, aggregated).
+        dagger: DAgger rounds (closed-loop rollouts from reference states, corrective labels, aggregated).
         device: `cpu`, `cuda:0`, ... (default: CUDA when present, else CPU).
         epochs: Epochs over the reference pairs.
         batch_size: Pairs per optimiser step.
@@ -42,94 +43,88 @@ def pretrain(
         dagger_envs: Parallel envs per DAgger round.
         dagger_epochs: Retraining epochs after each DAgger round.
         dagger_horizon: Rollout length of a DAgger round [s].
-        closed_loop_envs: If > 0, measure the (a)-(d) closed-loop table on held-out clips with this many envs.
-        closed_loop_horizon: Closed-loop rollout length [s].
+        closed_loop_envs: If > 0, measure the closed-loop table (`warploco track`'s) on held-out clips.
+        closed_loop_horizon: Closed-loop horizon per env [s].
         seed: Random seed (split, initialisation, batches, start frames).
         progress: Show progress bars.
         preset: Training preset whose actor network and observation/action settings the actor must
             match (`warploco train --preset P --init actor.pt`).
+        noise_copies: Perturbed copies of every training reference state, labelled by the corrective expert.
     """
-    import time
-
-    from warploco.atomic import write_text_atomic
-    from warploco.config import to_dict
     from warploco.imitation import closed_loop
     from warploco.imitation import dagger as _dagger
     from warploco.imitation import pretrain as _pre
     from warploco.warp_setup import resolve_device
 
-    out = Path(out)
-    if out.suffix != ".pt":
+    if Path(out).suffix != ".pt":
         raise ValueError(f"--out {out}: the actor checkpoint must be a .pt file")
-    from warploco.rl.resources import check_output_file
-
-    check_output_file(out)  # before the pretraining, not after it
     for name, v in (("epochs", epochs), ("batch-size", batch_size), ("dagger-envs", dagger_envs)):
         if v < 1:
             raise ValueError(f"--{name} must be >= 1, got {v}")
-    if dagger < 0 or closed_loop_envs < 0:
-        raise ValueError("--dagger and --closed-loop-envs must be >= 0")
+    if dagger < 0 or closed_loop_envs < 0 or noise_copies < 0:
+        raise ValueError("--dagger, --closed-loop-envs and --noise-copies must be >= 0")
     device = resolve_device(device)
-    from warploco.rl.presets import get_preset
-
-    train_cfg = get_preset(preset)
-    env_cfg, policy_cfg = train_cfg.env, train_cfg.runner.policy
-    lib = _pre.load_library(motions, policy_dt=env_cfg.policy_dt)
     cfg = _pre.PretrainCfg(
-        epochs=epochs, batch_size=batch_size, learning_rate=learning_rate, holdout_clips=tuple(holdout), seed=seed
+        epochs=epochs,
+        batch_size=batch_size,
+        learning_rate=learning_rate,
+        holdout_clips=tuple(holdout),
+        seed=seed,
+        noise_copies=noise_copies,
     )
     dcfg = _dagger.DaggerCfg(
         rounds=dagger, num_envs=dagger_envs, epochs=dagger_epochs, horizon_s=dagger_horizon, seed=seed
     )
-    t0 = time.perf_counter()
-    res = _dagger.pretrain(lib, cfg, dcfg, env_cfg=env_cfg, policy_cfg=policy_cfg, device=device, progress=progress)
+    ccfg = None
+    if closed_loop_envs > 0:
+        ccfg = closed_loop.ClosedLoopCfg(num_envs=closed_loop_envs, horizon_s=closed_loop_horizon, seed=seed)
+    res, report = _dagger.run(
+        motions, out, cfg, dcfg, preset=preset, device=device, closed_loop_cfg=ccfg, progress=progress
+    )
     hist = res.log.history
     first, last_ref = hist[0], [h for h in hist if h["stage"] == "reference"][-1]
-    meta = {
-        "motions": str(motions),
-        "device": device,
-        "pretrain_cfg": to_dict(cfg),
-        "dagger_cfg": to_dict(dcfg),
-        "train_clips": res.train_clips,
-        "heldout_clips": res.heldout_clips,
-        "num_reference_pairs": res.num_reference_pairs,
-        "history": hist,
-        "dagger_rounds": res.rounds,
-        "train_samples_per_s": res.log.samples_per_s,
-        "wall_s": res.wall_s,
-    }
-    report: dict = {"checkpoint": str(out), **meta}
-    if dagger > 0:
-        ref_path = out.with_name(out.stem + "_reference.pt")
-        _pre.save_actor(ref_path, res.actor_reference, policy_cfg=policy_cfg, env_cfg=env_cfg,
-                        meta={**meta, "stage": "reference pairs only (before DAgger)"})  # fmt: skip
-        report["checkpoint_reference"] = str(ref_path)
     print(_loss_table(first, last_ref, hist[-1] if dagger > 0 else None))
-    if closed_loop_envs > 0:
-        if not res.heldout_clips:
-            raise ValueError(f"{motions}: the closed-loop table needs a held-out clip (the library has one clip)")
-        ccfg = closed_loop.ClosedLoopCfg(num_envs=closed_loop_envs, horizon_s=closed_loop_horizon, seed=seed)
-        pols = closed_loop.standard_policies(
-            res.actor_reference, res.actor if dagger > 0 else None, policy_cfg=policy_cfg, seed=seed
-        )
-        rows = closed_loop.measure(lib, pols, res.heldout_clips, ccfg, env_cfg=env_cfg, device=device)
-        report["closed_loop"] = rows
-        print(closed_loop.format_table(rows, title=f"closed loop on held-out clips {res.heldout_clips} ({device})"))
-    _pre.save_actor(out, res.actor, policy_cfg=policy_cfg, env_cfg=env_cfg, meta=meta)
-    report["total_wall_s"] = time.perf_counter() - t0
-    rep = out.with_suffix(".report.json")
-    write_text_atomic(rep, json.dumps(report, indent=2, default=_json_default) + "\n")
-    log.info("wrote %s and %s", out, rep)
+    print(_pre.format_loss_table(res.loss_table))
+    if "closed_loop" in report:
+        title = f"closed loop on held-out clips {res.heldout_clips} ({device})"
+        print(closed_loop.format_table(report["closed_loop"], title=title))
 
 
-def _json_default(x):
-    import numpy as np
+def track(
+    actor: Path,
+    motions: Path,
+    out: Path,
+    engine: str = "warp",
+    num_envs: int = 64,
+    horizon: float = 10.0,
+    device: str | None = None,
+    seed: int = 0,
+) -> None:
+    """Closed-loop tracking table of an actor on a motion library, per clip kind (CMU BVH, AMASS,
+    synthetic): rows zero_action, replay (PD to the reference), extrapolate (q + dt qd as an actor) and
+    the actor; survival (mean, median, fraction that finishes, up to --horizon s) and joint / end-effector /
+    root errors over all steps with the state at a fall held. Prints the table, writes OUT (.json).
 
-    if isinstance(x, (np.integer, np.floating)):
-        return x.item()
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    return str(x)
+    Args:
+        actor: Actor file (`warploco pretrain --out actor.pt`; any file `warploco train --init` accepts).
+        motions: Motion library (.npz); every clip is used.
+        out: Table to write (.json, rows under `rows`).
+        engine: `warp` (the MuJoCo Warp env) or `mujoco` (C MuJoCo on the CPU, same model and PD).
+        num_envs: Envs per clip kind.
+        horizon: Longest stretch measured per env [s] (shorter where the clip ends).
+        device: Warp device of the `warp` engine (default: CUDA when present, else CPU).
+        seed: Seed of the start frames.
+    """
+    from warploco.imitation import closed_loop
+    from warploco.warp_setup import resolve_device
+
+    if num_envs < 1 or not horizon > 0:
+        raise ValueError(f"--num-envs must be >= 1 and --horizon > 0, got {num_envs}, {horizon}")
+    device = resolve_device(device) if engine == "warp" else "cpu"
+    cfg = closed_loop.ClosedLoopCfg(num_envs=num_envs, horizon_s=horizon, seed=seed)
+    report = closed_loop.track(actor, motions, out, cfg, engine=engine, device=device)
+    print(closed_loop.format_table(report["rows"], title=f"closed loop, {motions} ({engine}, {device})"))
+    log.info("wrote %s", out)
 
 
 def _loss_table(first: dict, last: dict, dagger_last: dict | None) -> str:
@@ -228,5 +223,5 @@ def retarget(
         sys.exit(2)
 
 
-COMMANDS: dict = {"pretrain": pretrain, "retarget": retarget}
+COMMANDS: dict = {"pretrain": pretrain, "retarget": retarget, "track": track}
 """Subcommand name -> function, merged into ``warploco.cli``."""

@@ -1,5 +1,6 @@
-"""Closed loop (DAgger): roll the actor out in the batched env from reference states, relabel the
-visited states with the reference at the same time, aggregate, retrain; N rounds.
+"""Closed loop (DAgger with a corrective expert): roll the actor out in the batched env from reference
+states, label every visited state with the action that brings the *next* state closest to the
+reference's next state (through the dynamics, from the visited state), aggregate, retrain; N rounds.
 
 :class:`ReferenceRollout` owns an :class:`~warploco.envs.h1_goal.H1GoalEnv` whose envs start at
 chosen library frames (reference-state initialisation at a *known* frame, so that the reference
@@ -7,16 +8,21 @@ at the same time is known) and whose goals follow the reference: before the firs
 every step, each env's command is set to :func:`~warploco.imitation.pretrain.reference_goals` of
 its current frame and the observation is rebuilt by the env's observation kernel (the env's own
 goal timers are parked). An env is *alive* until its first termination (a fall), and *in clip*
-while its frame is inside its clip; only alive, in-clip steps give pairs and tracking errors.
+while its frame is inside its clip; only alive, in-clip steps give pairs.
 
-Relabelling (:meth:`RolloutResult.samples`): the observation the actor acted on at step ``k`` (its
-state is the simulated one at reference time ``f0 + k``) is paired with reference frame
-``f0 + k + 1``, the FK root tilt is the simulated one, and the squared tilt error against the
-reference of frame ``f0 + k`` fills the ``w_r`` term (see :mod:`warploco.imitation.pretrain`).
+Corrective labels (:meth:`RolloutResult.samples` + :func:`warploco.imitation.pretrain.label_states`):
+the observation the actor acted on at step ``k`` (its state is the simulated one at reference time
+``f0 + k``) is paired with the PD target that, applied *from that simulated state*, makes MuJoCo's
+policy step land closest (eq. 1) to reference frame ``f0 + k + 1``: a robot that has drifted is asked
+to come back, not to replay the reference's next frame.
 
 The env is driven through a few of its buffers (``data.qpos/qvel``, ``command``, ``command_timer``,
 ``last_action``, ``action``, ``episode_length``) and its observation launcher; nothing in the env is
 modified.
+
+:func:`pretrain` is the one pretraining driver (reference pairs, then DAgger rounds); :func:`run`
+wraps it with the library file, the actor files and the report (``warploco pretrain``, the demo and
+``experiments/gpu_pretrain.py`` call it).
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import logging
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -57,6 +64,8 @@ class DaggerCfg:
     """Retraining epochs over the aggregated pairs after each round."""
     batch_size: int | None = None
     """Pairs per optimiser step when retraining (None: the reference stage's ``batch_size``)."""
+    max_pairs: int = 8192
+    """Visited states labelled per round (a seeded subsample when the rollout gives more)."""
     seed: int = 0
 
 
@@ -102,31 +111,41 @@ def tilt_angle_sq_torch(qa: torch.Tensor, qb: torch.Tensor) -> torch.Tensor:
 
 @dataclass
 class RolloutResult:
-    """What a :meth:`ReferenceRollout.run` saw. K steps, N envs."""
+    """What a :meth:`ReferenceRollout.run` saw. K steps, N envs.
+
+    Env i is measured for ``horizon_steps[i]`` steps (up to K, and no further than its clip's last frame).
+    After a fall its errors stay at the values of the fall step (the fallen state held until the end of its
+    horizon), so means over all steps count the falls; NaN past the env's horizon only."""
 
     start: np.ndarray
     """Global start frame of each env. Shape: (N,)."""
+    horizon_steps: torch.Tensor
+    """Steps measured per env (min(K, frames left in its clip)). Shape: (N,) int64."""
     episode_steps: torch.Tensor
-    """Steps until the first fall, or K. Shape: (N,) int64."""
+    """Steps until the first fall, or ``horizon_steps``. Shape: (N,) int64."""
     fell: torch.Tensor
-    """The env fell within the K steps. Shape: (N,) bool."""
+    """The env fell within its horizon. Shape: (N,) bool."""
     joint_err: torch.Tensor
-    """RMS over joints of q_sim - q_ref [rad] after step k (NaN where not alive or past the clip). Shape: (K, N)."""
+    """RMS over joints of q_sim - q_ref [rad] after step k. Shape: (K, N)."""
     ee_err: torch.Tensor
-    """Mean over hands and feet of |e_sim - e_ref| [m], pelvis-relative heading frame (NaN likewise). Shape: (K, N)."""
-    tilt_err_sq: torch.Tensor
-    """Squared root-tilt error [rad^2] after step k (NaN likewise). Shape: (K, N)."""
-    pairs: P.Samples | None = None
-    """Relabelled (observation, reference) pairs of alive, in-clip steps (``record=True``)."""
+    """Mean over hands and feet of |e_sim - e_ref| [m], pelvis-relative heading frame. Shape: (K, N)."""
+    root_err: torch.Tensor
+    """Root tilt error (angle between the heading-free orientations) [rad] after step k. Shape: (K, N)."""
+    visited: dict | None = None
+    """States the actor acted in at alive, in-clip steps (``record=True``): ``obs`` (M, 72), ``qpos`` (M, 26),
+    ``qvel`` (M, 25), ``frame`` (M,) global reference frame of the state."""
 
-    def samples(self) -> P.Samples:
-        if self.pairs is None:
+    def samples(self) -> dict:
+        if self.visited is None:
             raise ValueError("RolloutResult.samples: the rollout ran with record=False")
-        return self.pairs
+        return self.visited
 
 
 class ReferenceRollout:
     """A batched env whose envs start at given library frames and follow the reference's goals.
+
+    The env is built with its fall terminations disabled (so that it does not reset a fallen robot);
+    falls are detected here with ``env_cfg.terminations``' thresholds (pelvis height, tilt, non-finite).
 
     Args:
         lib: Motion library (checked with :func:`~warploco.imitation.pretrain.check_library`).
@@ -150,7 +169,10 @@ class ReferenceRollout:
         self.env_cfg = env_cfg or EnvCfg()
         P.check_library(lib, "<motion library>", policy_dt=self.env_cfg.policy_dt)
         self.lib = lib
-        self.env = H1GoalEnv(self.env_cfg, num_envs, device, motion_lib=lib)
+        run_cfg = copy.deepcopy(self.env_cfg)
+        run_cfg.terminations.min_base_height = -1.0e3
+        run_cfg.terminations.max_tilt = math.pi
+        self.env = H1GoalEnv(run_cfg, num_envs, device, motion_lib=lib)
         self.num_envs = num_envs
         dev = self.env.torch_device
         t = lambda x, dt=torch.float32: torch.as_tensor(np.asarray(x), dtype=dt, device=dev)  # noqa: E731
@@ -219,54 +241,73 @@ class ReferenceRollout:
                 env.command, env.ee_pos_h, env.obs_policy, env.obs_critic,
             )  # fmt: skip
 
+    def state(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The envs' current ``(qpos (N, 26), qvel (N, 25))`` (torch views of the env's state)."""
+        return self.env.qpos, self.env.qvel
+
+    def fallen(self) -> torch.Tensor:
+        """Envs whose current state is a fall by ``env_cfg.terminations`` (height, tilt, non-finite). (N,) bool."""
+        tc = self.env_cfg.terminations
+        qpos = self.env.qpos
+        x, y = qpos[:, 4], qpos[:, 5]
+        cos_tilt = 1.0 - 2.0 * (x * x + y * y)  # body z axis . world z (unit quaternion)
+        cos_tilt = cos_tilt / qpos[:, 3:7].square().sum(1).clamp_min(1e-12)
+        bad = ~torch.isfinite(qpos).all(1) | ~torch.isfinite(self.env.qvel).all(1)
+        return bad | (qpos[:, 2] < tc.min_base_height) | (cos_tilt < math.cos(tc.max_tilt))
+
     @torch.no_grad()
-    def run(self, policy: Policy, steps: int, *, record: bool = False):
-        """Step every env ``steps`` times from the states set by :meth:`start`; returns a :class:`RolloutResult`."""
+    def run(self, policy: Policy, steps: int, *, record: bool = False) -> RolloutResult:
+        """Step every env up to ``steps`` times from the states set by :meth:`start`."""
         from warploco.warp_setup import init_warp
 
         wp = init_warp()
         env, n = self.env, self.num_envs
         dev = env.torch_device
+        horizon = torch.clamp(self.last_frame[self._frame] - self._frame, min=0, max=steps)
         alive = torch.ones(n, dtype=torch.bool, device=dev)
-        ep = torch.full((n,), steps, dtype=torch.int64, device=dev)
+        ep = horizon.clone()
         nan = torch.full((steps, n), float("nan"), device=dev)
-        jerr, eerr, terr = nan.clone(), nan.clone(), nan.clone()
-        rec: dict[str, list] = {k: [] for k in ("obs", "q_ref", "ee_ref", "fk_quat", "tilt_err_sq", "clip")}
+        jerr, eerr, rerr = nan.clone(), nan.clone(), nan.clone()
+        held = torch.zeros(3, n, device=dev)
+        rec: dict[str, list] = {k: [] for k in ("obs", "qpos", "qvel", "frame")}
         for k in range(steps):
             obs = env.obs["policy"].clone()
             frame = self._frame
             nxt = torch.minimum(frame + 1, self.last_frame[frame])
-            valid = alive & (frame + 1 <= self.last_frame[frame])
-            root_q = env.qpos[:, 3:7].clone()
+            valid = alive & (k < horizon)
             if record and bool(valid.any()):
                 rec["obs"].append(obs[valid])
-                rec["q_ref"].append(self.q_ref[nxt][valid])
-                rec["ee_ref"].append(self.ee_ref[nxt][valid])
-                rec["fk_quat"].append(tilt_quat_torch(root_q)[valid])
-                rec["tilt_err_sq"].append(tilt_angle_sq_torch(root_q, self.root_quat_ref[frame])[valid])
-                rec["clip"].append(self.clip_index[frame][valid])
+                rec["qpos"].append(env.qpos[valid].clone())
+                rec["qvel"].append(env.qvel[valid].clone())
+                rec["frame"].append(frame[valid])
             action = policy(obs)
-            _, _, terminated, _ = env.step(action.contiguous())
-            fell = alive & terminated
-            ep = torch.where(fell, torch.full_like(ep, k + 1), ep)
-            alive = alive & ~terminated
+            env.step(action.contiguous())
+            fell_now = alive & (k < horizon) & self.fallen()
             self._frame = nxt
-            ok = alive & valid
-            jerr[k] = torch.where(ok, (env.qpos[:, 7:] - self.q_ref[nxt]).square().mean(dim=1).sqrt(), jerr[k])
-            ee_h = wp.to_torch(env.ee_pos_h)
-            eerr[k] = torch.where(ok, (ee_h - self.ee_ref[nxt]).norm(dim=-1).mean(dim=1), eerr[k])
-            terr[k] = torch.where(ok, tilt_angle_sq_torch(env.qpos[:, 3:7], self.root_quat_ref[nxt]), terr[k])
+            err = torch.stack([
+                (env.qpos[:, 7:] - self.q_ref[nxt]).square().mean(dim=1).sqrt(),
+                (wp.to_torch(env.ee_pos_h) - self.ee_ref[nxt]).norm(dim=-1).mean(dim=1),
+                tilt_angle_sq_torch(env.qpos[:, 3:7], self.root_quat_ref[nxt]).sqrt(),
+            ])  # fmt: skip
+            err = torch.nan_to_num(err, nan=float("inf"))
+            held = torch.where(alive[None], err, held)  # alive before this step: take this step's state
+            in_h = k < horizon
+            jerr[k] = torch.where(in_h, held[0], jerr[k])
+            eerr[k] = torch.where(in_h, held[1], eerr[k])
+            rerr[k] = torch.where(in_h, held[2], rerr[k])
+            ep = torch.where(fell_now, torch.full_like(ep, k + 1), ep)
+            alive = alive & ~fell_now
             self._set_goals()
-        pairs = None
+        visited = None
         if record:
-            if rec["obs"]:
-                pairs = P.Samples(**{k: torch.cat(v) for k, v in rec.items()})
-            else:
-                pairs = P.Samples.from_numpy(
-                    dev, obs=np.zeros((0, k_obs.POLICY_OBS_DIM)), q_ref=np.zeros((0, 19)), ee_ref=np.zeros((0, 4, 3)),
-                    fk_quat=np.zeros((0, 4)), tilt_err_sq=np.zeros(0), clip=np.zeros(0),
-                )  # fmt: skip
-        return RolloutResult(self._start.copy(), ep, ep < steps, jerr, eerr, terr, pairs)
+            cat = lambda v, shape: torch.cat(v) if v else torch.zeros(shape, device=dev)  # noqa: E731
+            visited = {
+                "obs": cat(rec["obs"], (0, k_obs.POLICY_OBS_DIM)),
+                "qpos": cat(rec["qpos"], (0, env.qpos.shape[1])),
+                "qvel": cat(rec["qvel"], (0, env.qvel.shape[1])),
+                "frame": cat(rec["frame"], (0,)).long(),
+            }
+        return RolloutResult(self._start.copy(), horizon, ep, ep < horizon, jerr, eerr, rerr, visited)
 
 
 def actor_policy(actor) -> Policy:
@@ -277,6 +318,20 @@ def actor_policy(actor) -> Policy:
         return P.act(actor, obs)
 
     return policy
+
+
+def label_visited(lib: MotionLibrary, visited: dict, lab: P.Labeller, cfg: P.PretrainCfg, *, device: str,
+                  max_pairs: int, rng: np.random.Generator) -> P.Samples:  # fmt: skip
+    """Corrective-expert pairs of visited states (a seeded subsample of at most ``max_pairs``)."""
+    m = int(visited["obs"].shape[0])
+    idx = np.arange(m) if m <= max_pairs else np.sort(rng.choice(m, size=max_pairs, replace=False))
+    if len(idx) == 0:
+        return P.Samples.empty(P.torch_device(device))
+    c = lambda x: x[torch.as_tensor(idx, device=x.device)].cpu().double().numpy()  # noqa: E731
+    frames = c(visited["frame"]).astype(np.int64)
+    qpos, qvel = c(visited["qpos"]), c(visited["qvel"])
+    labels = P.label_states(lib, lab, frames, qpos, qvel, cfg)
+    return P.make_samples(lib, frames, qpos, qvel, c(visited["obs"]), labels, device)
 
 
 # --------------------------------------------------------------------------------------------
@@ -297,6 +352,11 @@ class PretrainResult:
     rounds: list[dict] = field(default_factory=list)
     """Per DAgger round: closed-loop statistics of the collecting actor and pairs added."""
     num_reference_pairs: int = 0
+    loss_table: list[dict] = field(default_factory=list)
+    """Exact (MuJoCo) eq. 1 on the next state: baselines, the expert, the actors; train and held-out pairs."""
+    labels: dict = field(default_factory=dict)
+    """Label statistics: exact loss of the inverse-dynamics guess and of the final label, root residual."""
+    label_pairs_per_s: float = 0.0
     wall_s: float = 0.0
 
 
@@ -310,7 +370,8 @@ def pretrain(
     device: str = "cpu",
     progress: bool = True,
 ) -> PretrainResult:
-    """Eq. 1 on the library's reference pairs (training clips), then ``dagger.rounds`` DAgger rounds."""
+    """Eq. 1 through the dynamics on the library's reference pairs (training clips), then
+    ``dagger.rounds`` DAgger rounds with the corrective expert."""
     cfg = cfg or P.PretrainCfg()
     dagger = dagger or DaggerCfg()
     env_cfg = env_cfg or EnvCfg()
@@ -319,10 +380,16 @@ def pretrain(
     t0 = time.perf_counter()
     torch.manual_seed(cfg.seed)
     train_clips, held = P.split_clips(lib, cfg)
-    data = P.reference_samples(lib, train_clips, env_cfg=env_cfg, goal_lookahead=cfg.goal_lookahead, device=device)
-    heldout = P.reference_samples(lib, held, env_cfg=env_cfg, goal_lookahead=cfg.goal_lookahead, device=device)
-    log.info("%d reference pairs from %d training clips, %d held-out pairs from %s",
-             len(data), len(train_clips), len(heldout), [lib.clip_names[c] for c in held] or "no clip")  # fmt: skip
+    lab = P.Labeller.make(env_cfg)
+    tl = time.perf_counter()
+    data, lab_train = P.reference_samples(
+        lib, train_clips, env_cfg=env_cfg, cfg=cfg, labeller=lab, device=device, noise_copies=cfg.noise_copies
+    )
+    heldout, _ = P.reference_samples(lib, held, env_cfg=env_cfg, cfg=cfg, labeller=lab, device=device)
+    label_rate = (len(data) + len(heldout)) / max(time.perf_counter() - tl, 1e-9)
+    log.info("%d reference pairs from %d training clips, %d held-out pairs from %s (labels: %.0f pairs/s)",
+             len(data), len(train_clips), len(heldout), [lib.clip_names[c] for c in held] or "no clip",
+             label_rate)  # fmt: skip
     tdev = P.torch_device(device)
     actor = P.build_actor(policy_cfg, device=tdev)
     P.set_normalizer(actor, data.obs, cfg.normalizer_min_std)
@@ -331,6 +398,7 @@ def pretrain(
     fk = TorchFk(device=device)
     scale = env_cfg.control.action_scale
     tlog = P.train(actor, data, heldout, fk, cfg, action_scale=scale, epochs=cfg.epochs, progress=progress)
+    res_ = lab_train.root_residual
     result = PretrainResult(
         actor=actor,
         actor_reference=copy.deepcopy(actor),
@@ -338,7 +406,16 @@ def pretrain(
         heldout_clips=[lib.clip_names[c] for c in held],
         log=tlog,
         num_reference_pairs=len(data),
+        labels={
+            "loss_inverse_dynamics_mean": float(lab_train.loss_initial.mean()),
+            "loss_label_mean": float(lab_train.loss.mean()),
+            "loss_label_median": float(np.median(lab_train.loss)),
+            "root_residual_force_mean_N": float(np.linalg.norm(res_[:, :3], axis=1).mean()),
+            "root_residual_torque_mean_Nm": float(np.linalg.norm(res_[:, 3:], axis=1).mean()),
+        },
+        label_pairs_per_s=label_rate,
     )
+    ref_data = data.subset(torch.arange(len(lab_train.loss), device=data.obs.device))  # unperturbed pairs
     if dagger.rounds > 0:
         roll = ReferenceRollout(lib, dagger.num_envs, device, env_cfg=env_cfg, goal_lookahead=cfg.goal_lookahead)
         rng = np.random.default_rng(dagger.seed)
@@ -347,7 +424,7 @@ def pretrain(
         for r in range(dagger.rounds):
             roll.start(roll.sample_starts(train_clips, rng, min_remaining=steps))
             res = roll.run(actor_policy(actor), steps, record=True)
-            new = res.samples()
+            new = label_visited(lib, res.samples(), lab, cfg, device=device, max_pairs=dagger.max_pairs, rng=rng)
             data = data.cat(new)
             stats = {
                 "round": r + 1,
@@ -357,11 +434,96 @@ def pretrain(
                 "fall_fraction": float(res.fell.float().mean()),
                 "joint_err_rad": float(res.joint_err.nanmean()),
                 "ee_err_m": float(res.ee_err.nanmean()),
-                "tilt_err_sq": float(res.tilt_err_sq.nanmean()),
+                "root_err_rad": float(res.root_err.nanmean()),
             }
             result.rounds.append(stats)
             log.info("DAgger round %d: %s", r + 1, ", ".join(f"{k} {v:.4g}" for k, v in stats.items()))
             P.train(actor, data, heldout, fk, rcfg, action_scale=scale, epochs=dagger.epochs, stage=f"dagger{r + 1}",
                     log_out=tlog, progress=progress)  # fmt: skip
+    actors = {"actor (reference pairs)": result.actor_reference}
+    if dagger.rounds > 0:
+        actors["actor (+ corrective DAgger)"] = actor
+    result.loss_table = P.loss_table(actors, {"train": ref_data, "heldout": heldout}, lab, cfg, env_cfg)
     result.wall_s = time.perf_counter() - t0
     return result
+
+
+def run(
+    motions,
+    out,
+    cfg: P.PretrainCfg,
+    dagger: DaggerCfg,
+    *,
+    preset: str = "paper",
+    device: str = "cpu",
+    closed_loop_cfg=None,
+    progress: bool = True,
+) -> tuple[PretrainResult, dict]:
+    """The pretraining driver of ``warploco pretrain``, the demo and ``experiments/gpu_pretrain.py``: load and
+    check the library, :func:`pretrain` for ``preset``'s env and actor network, optionally the closed-loop
+    table on the held-out clips (:func:`warploco.imitation.closed_loop.measure`), then write ``out``
+    (actor.pt; with DAgger also ``out``'s ``_reference.pt``, the actor before DAgger) and ``out``'s
+    ``.report.json``, each atomically, only after everything succeeded. Returns (result, report)."""
+    import json
+    from pathlib import Path
+
+    from warploco.actor import save_actor
+    from warploco.atomic import write_text_atomic
+    from warploco.config import to_dict
+    from warploco.rl.presets import get_preset
+
+    out = Path(out)
+    if out.suffix != ".pt":
+        raise ValueError(f"--out {out}: the actor checkpoint must be a .pt file")
+    train_cfg = get_preset(preset)
+    env_cfg, policy_cfg = train_cfg.env, train_cfg.runner.policy
+    lib = P.load_library(motions, policy_dt=env_cfg.policy_dt)
+    t0 = time.perf_counter()
+    res = pretrain(lib, cfg, dagger, env_cfg=env_cfg, policy_cfg=policy_cfg, device=device, progress=progress)
+    meta = {
+        "motions": str(motions),
+        "preset": preset,
+        "device": device,
+        "pretrain_cfg": to_dict(cfg),
+        "dagger_cfg": to_dict(dagger),
+        "train_clips": res.train_clips,
+        "heldout_clips": res.heldout_clips,
+        "num_reference_pairs": res.num_reference_pairs,
+        "history": res.log.history,
+        "dagger_rounds": res.rounds,
+        "loss_table": res.loss_table,
+        "labels": res.labels,
+        "label_pairs_per_s": res.label_pairs_per_s,
+        "train_samples_per_s": res.log.samples_per_s,
+        "wall_s": res.wall_s,
+    }
+    report: dict = {"checkpoint": str(out), **meta}
+    if closed_loop_cfg is not None:
+        from warploco.imitation import closed_loop
+
+        if not res.heldout_clips:
+            raise ValueError(f"{motions}: the closed-loop table needs a held-out clip (the library has one clip)")
+        actors = {"actor (reference pairs)": res.actor_reference}
+        if dagger.rounds > 0:
+            actors["actor (+ corrective DAgger)"] = res.actor
+        report["closed_loop"] = closed_loop.measure(
+            lib, actors, closed_loop_cfg, clips=res.heldout_clips, env_cfg=env_cfg, device=device
+        )
+    if dagger.rounds > 0:
+        ref_path = out.with_name(out.stem + "_reference.pt")
+        save_actor(ref_path, res.actor_reference, policy_cfg=policy_cfg, env_cfg=env_cfg,
+                   meta={**meta, "stage": "reference pairs only (before DAgger)"})  # fmt: skip
+        report["checkpoint_reference"] = str(ref_path)
+    save_actor(out, res.actor, policy_cfg=policy_cfg, env_cfg=env_cfg, meta=meta)
+    report["total_wall_s"] = time.perf_counter() - t0
+    write_text_atomic(out.with_suffix(".report.json"), json.dumps(report, indent=2, default=_json_default) + "\n")
+    log.info("wrote %s and %s", out, out.with_suffix(".report.json"))
+    return res, report
+
+
+def _json_default(x):
+    if isinstance(x, (np.integer, np.floating)):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    return str(x)

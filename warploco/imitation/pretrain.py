@@ -1,39 +1,36 @@
-"""Demonstration pretraining (eq. 1): an actor that maps the env's observation of a reference state to
-the PD target that reaches the next reference frame.
+"""Demonstration pretraining (eq. 1 through the dynamics): an actor that maps the env's observation of a
+state to the PD target whose policy step brings the robot to the reference's next state.
 
 Pairs (observation, reference) come from the motion library. The observation is the env's own
-observation kernel (:func:`warploco.kernels.observations.compute_observations`) applied to the
-reference state of frame ``t`` of a clip:
+observation kernel (:func:`warploco.kernels.observations.compute_observations`) applied to a state at
+frame ``t`` of a clip: the reference state (reference pairs) or a state the actor visited at that
+reference time (DAgger pairs, :mod:`warploco.imitation.dagger`):
 
-* state: ``qpos, qvel`` of frame ``t`` (:meth:`MotionLibrary.qpos_qvel`);
-* last action: the action that would have commanded frame ``t``, ``(q_ref[t-1] - q_default) /
-  action_scale`` (frame 0 of a clip uses ``q_ref[0]``);
-* goal g (``kernels.commands`` layout), as the RL goals would be set: root linear velocity
-  (mean over frames ``t+1 .. t+k``, world) in the heading frame of frame ``t``, yaw rate (mean world-z
-  angular velocity over the same frames) and the hand positions relative to the pelvis in its
-  heading frame at frame ``t+k`` (``k = goal_lookahead``, clamped to the clip's last frame);
-* end effectors for the critic block: ``MotionLibrary.end_effectors_heading()`` of frame ``t``.
+* state: ``qpos, qvel`` (:meth:`MotionLibrary.qpos_qvel` for reference states);
+* last action: the action that commanded this state. For reference pairs, the dynamics label of frame
+  ``t - 1`` (the action that would have produced frame ``t``; frame 0 of a clip: its own label);
+* goal g (``kernels.commands`` layout), as the RL goals would be set: root linear velocity (mean over
+  frames ``t+1 .. t+k``, world) in the heading frame of frame ``t``, yaw rate (mean world-z angular
+  velocity over the same frames) and the hand positions relative to the pelvis in its heading frame at
+  frame ``t+k`` (``k = goal_lookahead``, clamped to the clip's last frame).
 
-The reference is frame ``t+1``: ``q_ref`` (19 joint angles) and ``e_ref``, the hand and foot positions
-relative to the pelvis in its heading frame. The actor's action ``a`` commands the PD target
-``q* = q_default + action_scale * a`` (DESIGN.md, Action), and the loss is eq. 1::
+The reference is frame ``t+1``: ``q_ref`` (19 joint angles), ``e_ref`` (hands and feet relative to the
+pelvis in its heading frame) and ``r_ref`` (root orientation). The action ``a`` commands the PD target
+``q* = q_default + action_scale * a`` (DESIGN.md, Action); the loss is eq. 1 on the **state the policy
+step reaches** (PD torques clipped to the motor limits, 4 physics steps of 5 ms, ground contact)::
 
-    L = w_q |q* - q_ref|^2 + w_e sum_e |FK(r_fk, q*)_e - e_ref_e|^2 + w_r |r - r_ref|^2
+    L = w_q |q_next - q_ref|^2 + w_e sum_e |FK(tilt(r_next), q_next)_e - e_ref_e|^2 + w_r d(r_next, r_ref)^2
 
-``FK`` is the Warp kernel behind :class:`~warploco.imitation.fk_torch.TorchFk` with the root at the
-origin and oriented by ``r_fk``, the root's tilt (its orientation with the heading removed), so the
-key points land in the pelvis heading frame. For reference pairs ``r_fk`` is the reference root of
-frame ``t+1`` and the ``w_r`` term is zero. For closed-loop pairs (:mod:`warploco.imitation.dagger`)
-``r_fk`` is the *simulated* root tilt, so the ``w_e`` term asks the legs to put the feet where the
-reference has them relative to a tilted pelvis (the corrective signal), and ``|r - r_ref|^2`` is the
-squared angle between simulated and reference root tilts. The simulator is not differentiated, so
-that term has no gradient with respect to the actor: it is reported, not optimised.
+with the step differentiated by :mod:`warploco.imitation.diffsim` (C MuJoCo on the env's model,
+linearised around the dynamics label with its finite-difference Jacobian: exact in value and slope
+there). ``d^2`` is the squared chordal tilt angle (heading removed), so the root term has a gradient
+through the contacts. Each pair carries its expansion (label target, MuJoCo's next state there, the
+22 x 19 Jacobian), so a training step is torch only (actor, a batched matrix-vector product, the FK
+kernel), on any device and in a CUDA graph.
 
-The actor is rsl-rl's ``MLPModel`` built from :class:`warploco.rl.config.PolicyCfg` exactly as
-``OnPolicyRunner`` builds ``runner.alg.actor`` (same layers, activation, ``EmpiricalNormalization``,
-Gaussian std parameter), so its state dict loads there (:mod:`warploco.rl.init`). The normaliser's
-statistics are set once from the training observations (std floored at ``normalizer_min_std`` so that
-dimensions constant in the demonstrations are not amplified ~100x in RL), then never updated.
+Evaluation (:func:`loss_table`) runs the real MuJoCo step (not the linearisation) for every predictor:
+the actor and the parameter-free rows ``zero_action`` (q* = q_default), ``copy`` (q* = q_t),
+``extrapolate`` (q* = q_t + dt qd_t), ``replay`` (q* = q_ref), and the ``expert`` label itself (the floor).
 """
 
 from __future__ import annotations
@@ -44,30 +41,31 @@ import logging
 import os
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import torch
-from tensordict import TensorDict
 
 from warploco import robot
 from warploco import rotations as rot
+from warploco.actor import (  # noqa: F401  (re-exported: the actor's definition and file format)
+    CHECKPOINT_FORMAT,
+    CHECKPOINT_VERSION,
+    act,
+    actor_from_checkpoint,
+    build_actor,
+    load_actor_checkpoint,
+    save_actor,
+    set_normalizer,
+)
 from warploco.config import EnvCfg, ObservationCfg
+from warploco.imitation import diffsim as DS
 from warploco.imitation.fk_torch import torch_device
 from warploco.imitation.motion_lib import MotionLibrary, heading
 from warploco.kernels import commands as k_cmd
 from warploco.kernels import observations as k_obs
-from warploco.rl.config import PolicyCfg, RunnerCfg
 from warploco.warp_setup import init_warp
 
 log = logging.getLogger(__name__)
-
-CHECKPOINT_FORMAT = "warploco.pretrained_actor"
-"""``format`` tag of an ``actor.pt`` checkpoint."""
-CHECKPOINT_VERSION = 1
-"""``format_version`` of the checkpoint layout written by :func:`save_actor`."""
-_CKPT_FIELDS = ("actor_state_dict", "obs_normalizer", "policy_cfg", "obs_layout", "num_actions", "joint_names",
-                "action_scale", "observation_cfg")  # fmt: skip
 LOSS_TERMS = ("q", "e", "r")
 """Names of the eq. 1 terms (joint angles, end effectors, root orientation), in order."""
 
@@ -81,7 +79,7 @@ class PretrainCfg:
     w_e: float = 1.0
     """Weight of the end-effector term sum_e |FK(q*)_e - e_ref_e|^2 (hands and feet) [1/m^2]."""
     w_r: float = 1.0
-    """Weight of the root-orientation term (closed-loop pairs only; reported, not differentiable)."""
+    """Weight of the root-orientation term d(r_next, r_ref)^2 (squared chordal tilt angle) [1/rad^2]."""
     epochs: int = 60
     """Passes over the reference pairs."""
     batch_size: int = 512
@@ -94,7 +92,22 @@ class PretrainCfg:
     """Fraction of clips held out when ``holdout_clips`` is empty (at least 1 if there are >= 2 clips)."""
     normalizer_min_std: float = 0.05
     """Floor on the observation normaliser's standard deviation (observation units)."""
+    expert_iterations: int = 1
+    """Levenberg-Marquardt iterations of the dynamics labels (:func:`warploco.imitation.diffsim.expert_targets`)."""
+    noise_copies: int = 2
+    """Perturbed copies of every training reference state (joint angles + N(0, noise_q), joint velocities +
+    N(0, noise_qd)), each labelled by the corrective expert from the perturbed state: the actor has to read
+    the state it is in (not the clip it is on) and learns to correct a drift before closed loop shows one."""
+    noise_q: float = 0.05
+    """[rad]"""
+    noise_qd: float = 0.5
+    """[rad/s]"""
+    """Levenberg-Marquardt iterations of the dynamics labels (:func:`warploco.imitation.diffsim.expert_targets`)."""
     seed: int = 0
+
+    @property
+    def weights(self) -> DS.Weights:
+        return DS.Weights(w_q=self.w_q, w_e=self.w_e, w_r=self.w_r)
 
 
 # --------------------------------------------------------------------------------------------
@@ -228,20 +241,32 @@ def observe(
 
 @dataclass(kw_only=True)
 class Samples:
-    """(observation, reference) pairs, all on one torch device. N pairs."""
+    """(observation, reference, step expansion) pairs, all on one torch device. N pairs."""
 
     obs: torch.Tensor
     """Policy observation. Shape: (N, 72) float32."""
+    qpos: torch.Tensor
+    """State the observation was made in (MuJoCo layout). Shape: (N, 26)."""
+    qvel: torch.Tensor
+    """Shape: (N, 25)."""
     q_ref: torch.Tensor
     """Reference joint angles of the target frame [rad]. Shape: (N, 19)."""
     ee_ref: torch.Tensor
     """Reference hands and feet of the target frame, pelvis-relative, heading frame [m]. Shape: (N, 4, 3)."""
-    fk_quat: torch.Tensor
-    """Root tilt (w, x, y, z) the FK of q* is evaluated with. Shape: (N, 4)."""
-    tilt_err_sq: torch.Tensor
-    """Squared root-tilt error, simulated vs reference [rad^2] (0 for reference states). Shape: (N,)."""
+    root_ref: torch.Tensor
+    """Reference root orientation of the target frame (w, x, y, z). Shape: (N, 4)."""
+    target0: torch.Tensor
+    """Dynamics label: the PD target the step is expanded around [rad]. Shape: (N, 19)."""
+    q_bar: torch.Tensor
+    """MuJoCo's next joint angles at ``target0``. Shape: (N, 19)."""
+    root_bar: torch.Tensor
+    """MuJoCo's next root orientation at ``target0``. Shape: (N, 4)."""
+    jac: torch.Tensor
+    """d(q_next, root rotation) / d q* at ``target0``. Shape: (N, 22, 19)."""
     clip: torch.Tensor
     """Clip index of the pair. Shape: (N,) int64."""
+    frame: torch.Tensor
+    """Global library frame ``t`` of the pair. Shape: (N,) int64."""
 
     def __len__(self) -> int:
         return int(self.obs.shape[0])
@@ -254,13 +279,74 @@ class Samples:
             **{f.name: torch.cat([getattr(self, f.name), getattr(other, f.name)]) for f in dataclasses.fields(self)}
         )
 
+    def step(self) -> DS.StepTensors:
+        return DS.StepTensors(target0=self.target0, q_bar=self.q_bar, root_bar=self.root_bar, jac=self.jac)
+
     @classmethod
     def from_numpy(cls, device: torch.device, **arrays: np.ndarray) -> Samples:
         out = {}
         for k, v in arrays.items():
-            dtype = torch.int64 if k == "clip" else torch.float32
+            dtype = torch.int64 if k in ("clip", "frame") else torch.float32
             out[k] = torch.as_tensor(np.asarray(v), dtype=dtype, device=device)
         return cls(**out)
+
+    @classmethod
+    def empty(cls, device: torch.device) -> Samples:
+        z = lambda *s: np.zeros(s)  # noqa: E731
+        na = robot.NUM_JOINTS
+        return cls.from_numpy(device, obs=z(0, k_obs.POLICY_OBS_DIM), qpos=z(0, na + 7), qvel=z(0, na + 6),
+                              q_ref=z(0, na), ee_ref=z(0, 4, 3), root_ref=z(0, 4), target0=z(0, na), q_bar=z(0, na),
+                              root_bar=z(0, 4), jac=z(0, DS.JAC_ROWS, na), clip=z(0), frame=z(0))  # fmt: skip
+
+
+@dataclass
+class Labeller:
+    """The dynamics (C MuJoCo) and the CPU FK the labels are computed with."""
+
+    dyn: DS.PdDynamics
+    fk: object
+
+    @classmethod
+    def make(cls, env_cfg: EnvCfg) -> Labeller:
+        from warploco.imitation.fk_torch import TorchFk
+
+        return cls(dyn=DS.PdDynamics(env_cfg), fk=TorchFk(device="cpu"))
+
+
+def label_states(
+    lib: MotionLibrary, lab: Labeller, frames: np.ndarray, qpos: np.ndarray, qvel: np.ndarray, cfg: PretrainCfg
+) -> DS.ExpertResult:
+    """Dynamics labels of states ``(qpos, qvel)`` observed at global ``frames``: the PD target that
+    brings MuJoCo's next state closest (eq. 1) to reference frame ``t + 1`` (the corrective expert for a
+    visited state). ``NonFiniteStep`` names the clip and frame of an unstable one."""
+    f = np.asarray(frames, dtype=np.int64)
+    nxt = f + 1
+    last = (lib.clip_start + lib.clip_length - 1)[clip_of(lib, f)]
+    if np.any(nxt > last):
+        raise ValueError("label_states: a frame has no next frame in its clip")
+    _, qvel_next = lib.qpos_qvel(nxt)
+    where = dict(clip=clip_of(lib, f), frame=f - lib.clip_start[clip_of(lib, f)], clip_names=lib.clip_names)
+    for name, x in (("qpos", qpos), ("qvel", qvel)):
+        DS.check_finite(f"state {name}", x, **where)
+    return DS.expert_targets(
+        lab.dyn, qpos, qvel, lib.q[nxt], lib.end_effectors_heading()[nxt], lib.root_quat[nxt], qvel_next, lab.fk,
+        weights=cfg.weights, iterations=cfg.expert_iterations, **where,
+    )  # fmt: skip
+
+
+def make_samples(
+    lib: MotionLibrary, frames: np.ndarray, qpos: np.ndarray, qvel: np.ndarray, obs: np.ndarray | torch.Tensor,
+    labels: DS.ExpertResult, device: str,
+) -> Samples:  # fmt: skip
+    f = np.asarray(frames, dtype=np.int64)
+    lin = labels.lin
+    obs = obs.detach().cpu().numpy() if isinstance(obs, torch.Tensor) else obs
+    return Samples.from_numpy(
+        torch_device(device), obs=obs, qpos=qpos, qvel=qvel, q_ref=lib.q[f + 1],
+        ee_ref=lib.end_effectors_heading()[f + 1],
+        root_ref=lib.root_quat[f + 1], target0=lin.target, q_bar=lin.q_next, root_bar=lin.root_next, jac=lin.jac,
+        clip=clip_of(lib, f), frame=f,
+    )  # fmt: skip
 
 
 def reference_samples(
@@ -268,63 +354,51 @@ def reference_samples(
     clips: list[int],
     *,
     env_cfg: EnvCfg,
-    goal_lookahead: int,
+    cfg: PretrainCfg,
+    labeller: Labeller,
     device: str = "cpu",
-) -> Samples:
-    """Every (frame t, frame t+1) pair inside ``clips`` (see the module docstring)."""
+    noise_copies: int = 0,
+) -> tuple[Samples, DS.ExpertResult | None]:
+    """Every (frame t, frame t+1) pair inside ``clips``, labelled through the dynamics (see the module
+    docstring), plus ``noise_copies`` perturbed copies of each state (:attr:`PretrainCfg.noise_copies`);
+    returns the samples and the labels of the unperturbed pairs (with the inverse-dynamics root residual)."""
+    if not clips:
+        return Samples.empty(torch_device(device)), None
     frames = np.concatenate([np.arange(lib.clip_start[c], lib.clip_start[c] + lib.clip_length[c] - 1) for c in clips])
     qpos, qvel = lib.qpos_qvel(frames)
+    labels = label_states(lib, labeller, frames, qpos, qvel, cfg)
+    # Last action: the label of frame t - 1 (the action that produced frame t); a clip's first frame: its own.
+    scale = env_cfg.control.action_scale
+    first = frames == lib.clip_start[clip_of(lib, frames)]
+    prev = np.where(first, np.arange(len(frames)), np.arange(len(frames)) - 1)
+    last_action = (labels.lin.target[prev] - robot.H1.default_joint_pos) / scale
     ee_h = lib.end_effectors_heading()
-    obs = observe(
-        qpos,
-        qvel,
-        reference_last_action(lib, frames, env_cfg.control.action_scale),
-        reference_goals(lib, frames, goal_lookahead),
-        ee_h[frames],
-        env_cfg.observations,
-        device=device,
-    )
-    return Samples.from_numpy(
-        torch_device(device),
-        obs=obs,
-        q_ref=lib.q[frames + 1],
-        ee_ref=ee_h[frames + 1],
-        fk_quat=tilt_quat(lib.root_quat[frames + 1]),
-        tilt_err_sq=np.zeros(len(frames)),
-        clip=clip_of(lib, frames),
-    )
+    goals = reference_goals(lib, frames, cfg.goal_lookahead)
+    obs = observe(qpos, qvel, last_action, goals, ee_h[frames], env_cfg.observations, device=device)
+    out = make_samples(lib, frames, qpos, qvel, obs, labels, device)
+    rng = np.random.default_rng(cfg.seed + 1)
+    lo, hi = robot.H1.joint_array("range").T
+    for _ in range(noise_copies):
+        qp, qv = qpos.copy(), qvel.copy()
+        qp[:, 7:] = np.clip(qp[:, 7:] + rng.normal(0.0, cfg.noise_q, qp[:, 7:].shape), lo, hi)
+        qv[:, 6:] += rng.normal(0.0, cfg.noise_qd, qv[:, 6:].shape)
+        lab = label_states(lib, labeller, frames, qp, qv, cfg)
+        ee = _ee_heading(labeller, qp)
+        o = observe(qp, qv, last_action, goals, ee, env_cfg.observations, device=device)
+        out = out.cat(make_samples(lib, frames, qp, qv, o, lab, device))
+    return out, labels
+
+
+def _ee_heading(lab: Labeller, qpos: np.ndarray) -> np.ndarray:
+    """Hands and feet relative to the pelvis in its heading frame (FK with the tilt). (n, 26) -> (n, 4, 3)."""
+    q = torch.as_tensor(qpos, dtype=torch.float32)
+    tq = DS.tilt(q[:, 3:7] / q[:, 3:7].norm(dim=1, keepdim=True))
+    with torch.no_grad():
+        return lab.fk(torch.zeros(len(q), 3), tq / tq.norm(dim=1, keepdim=True), q[:, 7:]).numpy()
 
 
 # --------------------------------------------------------------------------------------------
-# The actor and the loss
-
-
-def build_actor(policy_cfg: PolicyCfg | None = None, *, device: str | torch.device = "cpu"):
-    """rsl-rl ``MLPModel`` exactly as ``OnPolicyRunner`` builds ``runner.alg.actor`` from
-    ``to_rsl_rl(RunnerCfg(policy=policy_cfg))`` for the env's 72-entry policy observation and 19 actions."""
-    from warploco.rl.checkpoint import make_actor
-
-    return make_actor(RunnerCfg(policy=policy_cfg or PolicyCfg()), device=str(device))
-
-
-def act(actor, obs: torch.Tensor) -> torch.Tensor:
-    """Deterministic action (the Gaussian's mean) for raw policy observations. (N, 72) -> (N, 19)."""
-    return actor(TensorDict({"policy": obs}, batch_size=[obs.shape[0]]))
-
-
-def set_normalizer(actor, obs: torch.Tensor, min_std: float) -> None:
-    """Set the actor's ``EmpiricalNormalization`` to the mean / std of ``obs`` (N, 72), std floored at
-    ``min_std``; ``count`` = N. No-op when the actor has no normaliser."""
-    norm = actor.obs_normalizer
-    if not hasattr(norm, "_mean"):
-        return
-    with torch.no_grad():
-        mean = obs.mean(dim=0, keepdim=True)
-        std = obs.std(dim=0, unbiased=False, keepdim=True).clamp_min(min_std)
-        norm._mean.copy_(mean)
-        norm._std.copy_(std)
-        norm._var.copy_(std**2)
-        norm.count.fill_(obs.shape[0])
+# The loss
 
 
 @functools.lru_cache(maxsize=8)
@@ -333,22 +407,26 @@ def _default_joint_pos(device: torch.device) -> torch.Tensor:
     return torch.as_tensor(robot.H1.default_joint_pos, dtype=torch.float32, device=device)
 
 
+def action_to_target(action: torch.Tensor, action_scale: float) -> torch.Tensor:
+    return _default_joint_pos(action.device) + action_scale * action
+
+
 def imitation_loss(actor, batch: Samples, fk, cfg: PretrainCfg, action_scale: float) -> tuple[torch.Tensor, dict]:
-    """Eq. 1 on a batch: ``(total, {"q": ..., "e": ..., "r": ...})``, batch means (total differentiable)."""
-    q_default = _default_joint_pos(batch.obs.device)
-    q_star = q_default + action_scale * act(actor, batch.obs)
-    l_q = (q_star - batch.q_ref).square().sum(dim=1).mean()
-    zero = torch.zeros(len(batch), 3, device=q_star.device)
-    e = fk(zero, batch.fk_quat, q_star)
-    l_e = (e - batch.ee_ref).square().sum(dim=(1, 2)).mean()
-    l_r = batch.tilt_err_sq.mean()
-    total = cfg.w_q * l_q + cfg.w_e * l_e + cfg.w_r * l_r
-    return total, {"q": l_q, "e": l_e, "r": l_r}
+    """Eq. 1 on the next state through the linearised step: ``(total, {"q", "e", "r"})``, batch means."""
+    target = action_to_target(act(actor, batch.obs), action_scale)
+    q_next, root_next = DS.linear_next_state(target, batch.step())
+    terms = DS.next_state_terms(q_next, root_next, batch.q_ref, batch.ee_ref, batch.root_ref, fk)
+    terms = {k: v.mean() for k, v in terms.items()}
+    total = cfg.w_q * terms["q"] + cfg.w_e * terms["e"] + cfg.w_r * terms["r"]
+    if not bool(torch.isfinite(total)):
+        bad = [k for k, v in terms.items() if not bool(torch.isfinite(v))]
+        raise DS.NonFiniteStep(f"imitation_loss: non-finite eq. 1 terms {bad} (frames {batch.frame[:4].tolist()} ...)")
+    return total, terms
 
 
 @torch.no_grad()
 def evaluate(actor, samples: Samples, fk, cfg: PretrainCfg, action_scale: float, batch: int = 8192) -> dict:
-    """Mean eq. 1 terms and total over ``samples`` (floats; empty dict for no samples)."""
+    """Mean eq. 1 terms and total over ``samples`` through the linearised step (floats; {} for no samples)."""
     if len(samples) == 0:
         return {}
     sums = dict.fromkeys(("total", *LOSS_TERMS), 0.0)
@@ -362,13 +440,79 @@ def evaluate(actor, samples: Samples, fk, cfg: PretrainCfg, action_scale: float,
     return sums
 
 
+BASELINES = ("zero_action", "copy", "extrapolate", "replay")
+"""Parameter-free PD-target predictors of the loss table (see the module docstring)."""
+
+
+def baseline_targets(name: str, samples: Samples, policy_dt: float) -> np.ndarray:
+    """PD targets [rad] of a parameter-free predictor for ``samples``. (N, 19)."""
+    qpos, qvel = samples.qpos.cpu().double().numpy(), samples.qvel.cpu().double().numpy()
+    if name == "zero_action":
+        return np.tile(robot.H1.default_joint_pos, (len(samples), 1))
+    if name == "copy":
+        return qpos[:, 7:]
+    if name == "extrapolate":
+        return qpos[:, 7:] + policy_dt * qvel[:, 6:]
+    if name == "replay":
+        return samples.q_ref.cpu().double().numpy()
+    raise ValueError(f"unknown baseline {name!r} (known: {BASELINES})")
+
+
+@torch.no_grad()
+def exact_loss(samples: Samples, targets: np.ndarray, lab: Labeller, cfg: PretrainCfg) -> dict:
+    """Mean eq. 1 terms of the **real** MuJoCo next state under PD targets ``targets`` (not linearised)."""
+    if len(samples) == 0:
+        return {}
+    c = lambda x: x.cpu().double().numpy()  # noqa: E731
+    terms = DS.exact_terms(lab.dyn, c(samples.qpos), c(samples.qvel), targets, c(samples.q_ref), c(samples.ee_ref),
+                           c(samples.root_ref), lab.fk, clip=c(samples.clip), frame=c(samples.frame))  # fmt: skip
+    out = {k: float(v.mean()) for k, v in terms.items()}
+    out["total"] = cfg.w_q * out["q"] + cfg.w_e * out["e"] + cfg.w_r * out["r"]
+    return out
+
+
+@torch.no_grad()
+def actor_targets(actor, samples: Samples, action_scale: float) -> np.ndarray:
+    return action_to_target(act(actor, samples.obs), action_scale).cpu().double().numpy()
+
+
+def loss_table(
+    actors: dict, splits: dict[str, Samples], lab: Labeller, cfg: PretrainCfg, env_cfg: EnvCfg
+) -> list[dict]:
+    """Rows (parameter-free baselines, the dynamics label, then ``actors``) x splits of the exact eq. 1."""
+    rows = []
+    preds = {b: (lambda s, b=b: baseline_targets(b, s, env_cfg.policy_dt)) for b in BASELINES}
+    preds["expert"] = lambda s: s.target0.cpu().double().numpy()
+    for name, actor in actors.items():
+        preds[name] = lambda s, a=actor: actor_targets(a, s, env_cfg.control.action_scale)
+    for name, fn in preds.items():
+        row = {"predictor": name}
+        for split, s in splits.items():
+            row[split] = exact_loss(s, fn(s), lab, cfg) if len(s) else {}
+        rows.append(row)
+    return rows
+
+
+def format_loss_table(rows: list[dict]) -> str:
+    splits = [k for k in rows[0] if k != "predictor"] if rows else []
+    head = f"{'eq. 1 on the next state':<24}" + "".join(
+        f"{s + ' ' + t:>16}" for s in splits for t in ("total", "q", "e", "r")
+    )
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        vals = "".join(f"{r[s].get(t, float('nan')):>16.6f}" for s in splits for t in ("total", "q", "e", "r"))
+        lines.append(f"{r['predictor']:<24}" + vals)
+    lines.append("(MuJoCo policy step from each pair's state; expert = the dynamics label, a floor, not a policy)")
+    return "\n".join(lines)
+
+
 @dataclass
 class TrainLog:
     """Per-epoch losses (epoch 0: before training) and throughput."""
 
     history: list[dict] = field(default_factory=list)
     samples_per_s: float = 0.0
-    """Training pairs per second (forward + FK + backward + optimiser step), wall clock."""
+    """Training pairs per second (forward + linearised step + FK + backward + optimiser step), wall clock."""
 
 
 def train(
@@ -384,7 +528,7 @@ def train(
     log_out: TrainLog | None = None,
     progress: bool = True,
 ) -> TrainLog:
-    """Adam on eq. 1 over ``train_set`` for ``epochs``; logs train and held-out terms every epoch."""
+    """Adam on eq. 1 (through the linearised step) over ``train_set``; logs train and held-out terms every epoch."""
     from tqdm import tqdm
 
     out = log_out or TrainLog()
@@ -424,70 +568,3 @@ def train(
         bar.set_postfix(train=f"{out.history[-1]['train']['total']:.4f}")
     out.samples_per_s = seen / wall if wall > 0 else 0.0
     return out
-
-
-# --------------------------------------------------------------------------------------------
-# Checkpoint
-
-
-def save_actor(path: str | os.PathLike, actor, *, policy_cfg: PolicyCfg, env_cfg: EnvCfg, meta: dict) -> Path:
-    """Write ``actor.pt`` atomically: format tag and version, the actor state dict, the observation
-    normaliser statistics, the policy config, the observation layout, joint names, action scale and
-    default pose, the observation config, and ``meta`` (training config, losses, clips)."""
-    from warploco.config import to_dict
-    from warploco.rl.checkpoint import atomic_torch_save
-
-    path = Path(path)
-    norm = actor.obs_normalizer
-    stats = None
-    if hasattr(norm, "_mean"):
-        stats = {k: getattr(norm, k).detach().cpu().clone() for k in ("_mean", "_var", "_std", "count")}
-        stats["eps"] = float(norm.eps)
-    ckpt = {
-        "format": CHECKPOINT_FORMAT,
-        "format_version": CHECKPOINT_VERSION,
-        "actor_state_dict": {k: v.detach().cpu().clone() for k, v in actor.state_dict().items()},
-        "obs_normalizer": stats,
-        "policy_cfg": dataclasses.asdict(policy_cfg),
-        "obs_layout": {
-            "policy_obs_dim": k_obs.POLICY_OBS_DIM,
-            "policy_slices": {k: [s.start, s.stop] for k, s in k_obs.POLICY_SLICES.items()},
-        },
-        "num_actions": robot.NUM_JOINTS,
-        "joint_names": list(robot.JOINT_NAMES),
-        "action_scale": float(env_cfg.control.action_scale),
-        "default_joint_pos": [float(x) for x in robot.H1.default_joint_pos],
-        "observation_cfg": to_dict(env_cfg.observations),
-        "meta": meta,
-    }
-    return atomic_torch_save(ckpt, path)
-
-
-def load_actor_checkpoint(path: str | os.PathLike) -> dict:
-    """Read ``actor.pt``; ``ValueError`` naming the file and the field for another format or version
-    or a missing field."""
-    path = Path(path)
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise
-    except Exception as exc:
-        raise ValueError(f"{path}: field '<file>': cannot read as a pretrained actor ({exc})") from exc
-    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
-        got = ckpt.get("format") if isinstance(ckpt, dict) else type(ckpt).__name__
-        raise ValueError(f"{path}: field 'format': expected {CHECKPOINT_FORMAT!r}, got {got!r}")
-    if ckpt.get("format_version") != CHECKPOINT_VERSION:
-        raise ValueError(
-            f"{path}: field 'format_version': expected {CHECKPOINT_VERSION}, got {ckpt.get('format_version')!r}"
-        )
-    missing = [k for k in _CKPT_FIELDS if k not in ckpt]
-    if missing:
-        raise ValueError(f"{path}: field '{missing[0]}': missing")
-    return ckpt
-
-
-def actor_from_checkpoint(ckpt: dict, *, device: str | torch.device = "cpu"):
-    """The pretraining network of a checkpoint (:func:`load_actor_checkpoint`), weights loaded."""
-    actor = build_actor(PolicyCfg(**{k: tuple(v) if isinstance(v, list) else v for k, v in ckpt["policy_cfg"].items()}))
-    actor.load_state_dict(ckpt["actor_state_dict"])
-    return actor.to(device).eval()

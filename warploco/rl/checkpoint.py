@@ -27,10 +27,11 @@ from pathlib import Path
 import torch
 
 from warploco import robot as robot_mod
+from warploco.actor import make_actor  # noqa: F401  (the actor's definition lives below both stages)
 from warploco.atomic import atomic_path
 from warploco.config import from_dict, to_dict
 from warploco.kernels import observations as k_obs
-from warploco.rl.config import RunnerCfg, to_rsl_rl
+from warploco.rl.config import RunnerCfg
 
 FORMAT = "warploco-checkpoint"
 FORMAT_VERSION = 1
@@ -169,27 +170,6 @@ def check_compatible(ckpt: Checkpoint, cfg=None, *, robot: robot_mod.RobotDescri
             raise ValueError(f"{where}: runner_cfg.policy {m['runner_cfg']['policy']} differs from the run's {mine}")
         if int(m["num_envs"]) != int(cfg.num_envs):
             raise ValueError(f"{where}: num_envs {m['num_envs']} differs from the run's {cfg.num_envs} (exact resume)")
-
-
-def _dummy_obs(device: str):
-    from tensordict import TensorDict
-
-    return TensorDict(
-        {"policy": torch.zeros(1, k_obs.POLICY_OBS_DIM), "critic": torch.zeros(1, k_obs.CRITIC_OBS_DIM)},
-        batch_size=[1],
-        device=device,
-    )
-
-
-def make_actor(runner_cfg: RunnerCfg, *, device: str = "cpu"):
-    """An untrained actor exactly as rsl-rl's PPO builds it from ``runner_cfg`` (an ``MLPModel``)."""
-    from rsl_rl.models import MLPModel
-
-    a = to_rsl_rl(runner_cfg)
-    actor_cfg = dict(a["actor"])
-    if actor_cfg.pop("class_name") != "MLPModel":
-        raise ValueError("make_actor: only rsl-rl's MLPModel actor is supported")
-    return MLPModel(_dummy_obs(device), a["obs_groups"], "actor", robot_mod.NUM_JOINTS, **actor_cfg).to(device)
 
 
 def build_actor(ckpt: Checkpoint, *, device: str = "cpu"):

@@ -1,4 +1,4 @@
-"""Start PPO from a pretrained actor (``actor.pt`` written by :func:`warploco.imitation.pretrain.save_actor`).
+"""Start PPO from a pretrained actor (``actor.pt`` written by :func:`warploco.actor.save_actor`).
 
 Call :func:`apply_pretrained_actor` right after building the ``OnPolicyRunner`` and before any
 ``learn``::
@@ -40,9 +40,9 @@ import os
 
 import torch
 
+from warploco import actor as P
 from warploco import robot
 from warploco.config import to_dict
-from warploco.imitation import pretrain as P
 from warploco.kernels import observations as k_obs
 
 log = logging.getLogger(__name__)

@@ -1,0 +1,80 @@
+"""imitation/closed_loop.py + `warploco track`: survival and tracking errors over all steps with the
+fallen state held, the parameter-free rows, clip kinds, both engines, and the JSON table."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import torch
+from test_rl_init import small_library
+
+from warploco import cli
+from warploco.config import EnvCfg
+from warploco.imitation import closed_loop as CL
+from warploco.imitation import dagger as D
+from warploco.imitation import pretrain as P
+
+
+@pytest.fixture(scope="module")
+def lib():
+    return small_library(n=40, clips=2)
+
+
+def test_a_fall_is_held_until_the_end_of_the_horizon(lib):
+    roll = D.ReferenceRollout(lib, 3, "cpu")
+    roll.start(np.array([0, 1, 40]))
+    res = roll.run(lambda obs: torch.full((obs.shape[0], 19), 10.0), 35)  # every joint to its limit: falls
+    assert bool(res.fell.all()) and int(res.episode_steps.max()) < 35
+    for i in range(3):
+        k = int(res.episode_steps[i])
+        after = res.joint_err[k - 1 :, i]
+        assert torch.isfinite(after).all() and torch.allclose(after, after[0].expand_as(after))
+        # the mean over all steps counts the fallen state: larger than over the living steps only
+        assert float(res.joint_err[:, i].mean()) > float(res.joint_err[: k - 1, i].mean())
+    # horizon: no further than the clip's last frame (frame 1 of a 40-frame clip: 38 steps left)
+    assert res.horizon_steps.tolist() == [35, 35, 35]
+    roll.start(np.array([30, 35, 70]))
+    res = roll.run(CL.zero_policy, 35)
+    assert res.horizon_steps.tolist() == [9, 4, 9]
+    assert torch.isnan(res.joint_err[10:]).all() and torch.isfinite(res.joint_err[:4]).all()
+
+
+def test_rows_kinds_and_engines(lib):
+    actor = P.build_actor()
+    cfg = CL.ClosedLoopCfg(num_envs=2, horizon_s=0.2)
+    warp = CL.measure(lib, {"actor": actor}, cfg)
+    assert [r["policy"] for r in warp] == ["zero_action", "replay", "extrapolate", "actor"]
+    assert {r["kind"] for r in warp} == {"amass"}  # small_library's clips are .npz sources
+    keys = {"survival_mean_s", "survival_median_s", "finished_frac", "joint_err", "ee_err", "root_err", "kind"}
+    assert all(keys <= set(r) for r in warp)
+    mj = CL.measure(lib, {"actor": actor}, cfg, engine="mujoco")
+    for a, b in zip(warp, mj, strict=True):  # same model and PD: the engines agree closely over 0.2 s
+        assert abs(a["joint_err"] - b["joint_err"]) < 5e-3 and a["finished_frac"] == b["finished_frac"]
+    with pytest.raises(ValueError, match="--engine 'bullet'"):
+        CL.measure(lib, {}, cfg, engine="bullet")
+
+
+def test_clip_kinds():
+    lib = small_library(n=10, clips=3)
+    lib = dataclasses.replace(lib, clip_sources=("cmu/02_01.bvh", "amass/x.npz", "Synthetic/walk.npz"),
+                              clip_formats=("bvh", "smplh", "smplh"))  # fmt: skip
+    assert [CL.clip_kind(lib, c) for c in range(3)] == ["cmu_bvh", "amass", "synthetic"]
+
+
+def test_cli_track_writes_the_table(lib, tmp_path, capsys):
+    path = P.save_actor(tmp_path / "actor.pt", P.build_actor(), policy_cfg=D.PolicyCfg(), env_cfg=EnvCfg(), meta={})
+    lp = lib.save(tmp_path / "lib.npz")
+    out = tmp_path / "table.json"
+    cli.main(["track", "--actor", str(path), "--motions", str(lp), "--num-envs", "2", "--horizon", "0.1",
+              "--device", "cpu", "--out", str(out)])  # fmt: skip
+    rep = json.loads(out.read_text())
+    assert [r["policy"] for r in rep["rows"]] == ["zero_action", "replay", "extrapolate", "actor"]
+    printed = capsys.readouterr().out
+    assert "surv mean [s]" in printed and "extrapolate" in printed
+    (tmp_path / "junk.pt").write_bytes(b"x")
+    with pytest.raises(SystemExit) as ex:
+        cli.main(
+            ["track", "--actor", str(tmp_path / "junk.pt"), "--motions", str(lp), "--out", str(tmp_path / "t2.json")]
+        )
+    assert ex.value.code == 2 and not (tmp_path / "t2.json").exists()
