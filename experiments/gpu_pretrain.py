@@ -180,17 +180,24 @@ def main() -> None:
         dcfg = dagger.DaggerCfg(rounds=args.dagger, num_envs=args.num_envs, epochs=args.dagger_epochs,
                                 max_pairs=args.dagger_pairs, horizon_s=1.0 if args.smoke else 2.0)  # fmt: skip
         r, report = dagger.run(motions, out / "actor.pt", cfg, dcfg, preset="paper", device=device, progress=False)
-        ccfg = closed_loop.ClosedLoopCfg(num_envs=args.num_envs, horizon_s=args.horizon)
+        state["result"] = r
+        return {"report": report}
+
+    state: dict = {}
+    section("pretrain", run_pretrain)
+    ccfg = closed_loop.ClosedLoopCfg(num_envs=args.num_envs, horizon_s=args.horizon)
+
+    def table(clips_of):
+        r = state["result"]
         actors = {"actor (reference pairs)": r.actor_reference}
         if args.dagger:
             actors["actor (+ corrective DAgger)"] = r.actor
-        t0 = time.perf_counter()
-        held = closed_loop.measure(lib, actors, ccfg, clips=r.heldout_clips, device=device) if r.heldout_clips else []
-        every = closed_loop.measure(lib, actors, ccfg, device=device)
-        return {"report": report, "closed_loop_heldout": held, "closed_loop_all": every,
-                "closed_loop_wall_s": time.perf_counter() - t0}  # fmt: skip
+        clips = clips_of(r)
+        return closed_loop.measure(lib, actors, ccfg, clips=clips, device=device) if clips != [] else []
 
-    section("pretrain", run_pretrain)
+    if "result" in state:  # separate sections: a job stopped at its limit keeps the tables it finished
+        section("closed_loop_heldout", lambda: table(lambda r: r.heldout_clips))
+        section("closed_loop_all", lambda: table(lambda r: None))
 
     print(f"\n== gpu_pretrain on {name} ({device}) ==")
     tt = res.get("train_throughput")
@@ -204,11 +211,14 @@ def main() -> None:
     pre = res.get("pretrain", {})
     if "report" in pre:
         print(P.format_loss_table(pre["report"]["loss_table"]))
-        if pre["closed_loop_heldout"]:
-            print(closed_loop.format_table(pre["closed_loop_heldout"], title=f"held-out clips, {args.num_envs} envs"))
-        print(closed_loop.format_table(pre["closed_loop_all"], title=f"every clip by kind, {args.num_envs} envs"))
     elif "error" in pre:
         print("pretrain failed:", pre["error"])
+    for key, title in (("closed_loop_heldout", "held-out clips"), ("closed_loop_all", "every clip by kind")):
+        rows = res.get(key)
+        if isinstance(rows, list) and rows:
+            print(closed_loop.format_table(rows, title=f"{title}, {args.num_envs} envs"))
+        elif isinstance(rows, dict):
+            print(f"{key} failed:", rows.get("error"))
 
 
 def _subset(lib, clips: list[int], *, max_frames: int):

@@ -418,7 +418,8 @@ def imitation_loss(actor, batch: Samples, fk, cfg: PretrainCfg, action_scale: fl
     terms = DS.next_state_terms(q_next, root_next, batch.q_ref, batch.ee_ref, batch.root_ref, fk)
     terms = {k: v.mean() for k, v in terms.items()}
     total = cfg.w_q * terms["q"] + cfg.w_e * terms["e"] + cfg.w_r * terms["r"]
-    if not bool(torch.isfinite(total)):
+    capturing = total.is_cuda and torch.cuda.is_current_stream_capturing()  # no host sync inside a CUDA graph
+    if not capturing and not bool(torch.isfinite(total)):
         bad = [k for k, v in terms.items() if not bool(torch.isfinite(v))]
         raise DS.NonFiniteStep(f"imitation_loss: non-finite eq. 1 terms {bad} (frames {batch.frame[:4].tolist()} ...)")
     return total, terms
