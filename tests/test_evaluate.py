@@ -138,3 +138,14 @@ def test_mujoco_engine_shards_equal_one_process(tiny_run):
                 assert r2[k] == pytest.approx(v, rel=1e-4, abs=1e-6), (r1["scenario"], k)
             else:
                 assert r2[k] == v, (r1["scenario"], k)
+
+
+def test_reach_targets_outside_the_training_box_are_noted():
+    t = ev.reach_targets(20, seed=4)
+    flat = t.reshape(-1, 6)
+    box = {"min": flat.min(0).tolist(), "max": flat.max(0).tolist(), "axes": list("abcdef"), "source": "s"}
+    assert ev.reach_outside_training(t, box) == []
+    narrow = {**box, "max": (flat.max(0) - np.r_[0.05, 0, 0, 0, 0, 0]).tolist()}
+    (note,) = ev.reach_outside_training(t, narrow)
+    assert "outside the training hand-goal box" in note and "axes a" in note
+    assert "unknown" in ev.reach_outside_training(t, None)[0]

@@ -64,6 +64,22 @@ def make_meta(
         "init": str(init) if init else None,
         "env_cfg": to_dict(cfg.env),
         "runner_cfg": to_dict(cfg.runner),
+        "train_goals": train_goals(cfg.env, motions),
+    }
+
+
+def train_goals(env_cfg, motions: Path | None) -> dict:
+    """The training goal distribution: command ranges and the hand-goal statistics (per-axis min / max /
+    mean of the set the hand goals are drawn from), so an evaluation can mark goals outside them."""
+    from warploco.export.policy import training_hand_goals  # lazy: export builds on this module
+
+    c = env_cfg.commands
+    return {
+        "lin_vel_x": list(c.lin_vel_x),
+        "lin_vel_y": list(c.lin_vel_y),
+        "yaw_rate": list(c.yaw_rate),
+        "standing_prob": float(c.standing_prob),
+        "hand_goals": training_hand_goals(env_cfg, motions),
     }
 
 

@@ -200,6 +200,24 @@ def outside_training(cmd_cfg) -> list[str]:
     return out
 
 
+def reach_outside_training(targets: np.ndarray, hand_goals: dict | None) -> list[str]:
+    """A note when reach targets lie outside the per-axis box of the training hand goals."""
+    if not hand_goals or hand_goals.get("min") is None:
+        src = (hand_goals or {}).get("source", "not recorded")
+        return [f"reach targets: the training hand-goal distribution is unknown ({src})"]
+    t = np.asarray(targets, np.float64).reshape(-1, 6)
+    lo, hi = np.asarray(hand_goals["min"]), np.asarray(hand_goals["max"])
+    out = np.any((t < lo - 1e-9) | (t > hi + 1e-9), axis=1)
+    if not out.any():
+        return []
+    axes = hand_goals.get("axes") or [str(i) for i in range(6)]
+    worst = [axes[i] for i in range(6) if np.any((t[:, i] < lo[i]) | (t[:, i] > hi[i]))]
+    return [
+        f"reach targets: {int(out.sum())} of {len(t)} lie outside the training hand-goal box "
+        f"(axes {', '.join(worst)}; training set: {hand_goals.get('source')})"
+    ]
+
+
 @dataclass
 class EvalResult:
     table: list[dict]
@@ -325,6 +343,8 @@ class _Loaded:
     """device -> callable(TensorDict) -> actions (warp engine)."""
     deployed: object
     """() -> DeployedPolicy (mujoco engine)."""
+    hand_goals: dict | None = None
+    """The training hand-goal statistics (per-axis min / max), when the policy records them."""
     source: tuple = (None, None)
     """(checkpoint, policy_file): what a worker process loads again."""
 
@@ -344,12 +364,14 @@ def _load_policy(checkpoint: Path | None, policy_file: Path | None) -> _Loaded:
 
             return DeployedPolicy.from_checkpoint(checkpoint)
 
-        return _Loaded(str(checkpoint), cfg, int(cfg.seed), lambda dev: build_actor(ckpt, device=dev), deployed)
+        hands = (ckpt.meta.get("train_goals") or {}).get("hand_goals")
+        return _Loaded(str(checkpoint), cfg, int(cfg.seed), lambda dev: build_actor(ckpt, device=dev), deployed, hands)
     from warploco.export.deployed import DeployedPolicy
 
     pol = DeployedPolicy.from_onnx(policy_file)
     cfg = pol.env_cfg()
-    return _Loaded(str(policy_file), cfg, pol.train_seed, lambda dev: pol.torch_callable(dev), lambda: pol)
+    hands = (pol.spec.training or {}).get("hand_goals")
+    return _Loaded(str(policy_file), cfg, pol.train_seed, lambda dev: pol.torch_callable(dev), lambda: pol, hands)
 
 
 def evaluate(
@@ -410,7 +432,7 @@ def evaluate(
     horizon = int(round(horizon_s / dt))
     targets = reach_targets(num_reach_targets, seed)
     schedule = build_schedule(num_envs, horizon, dt, seed, targets)
-    outside = outside_training(cfg.commands)
+    outside = outside_training(cfg.commands) + reach_outside_training(targets, loaded.hand_goals)
     rollout_path = None
     if engine == "warp":
         trace, rec = _run_warp(loaded, cfg, schedule, seed, device, motions, record, record_envs, policy)
