@@ -302,3 +302,15 @@ def test_a_failure_after_the_env_is_built_leaves_nothing_behind(tmp_path, monkey
         tr.train(presets.get_preset("tiny"), run_dir=out, init=tmp_path / "actor.pt", device="cpu")
     assert not out.exists()
     assert tr.preset_for_init(tmp_path / "missing.pt") is None
+
+
+def test_ctrl_c_outside_training_is_one_line(monkeypatch, caplog):
+    from warploco import cli
+
+    def compiling():
+        """Interrupted while Warp generates code."""
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "_commands", lambda: {"slow": compiling, "other": compiling})
+    assert _cli(["slow"], caplog) == 130
+    assert _one_error(caplog) == "interrupted (Ctrl-C)"

@@ -2,12 +2,15 @@
 against what the device has before anything is allocated (:func:`check_memory`), and output paths
 checked before the work that writes them (:func:`check_output_file`, :func:`check_output_dir`).
 
-Memory model: ``fixed + num_envs * (ENV_BYTES_PER_ENV + storage_bytes_per_env(cfg))``.
+Memory model: ``fixed + num_envs * (ENV_BYTES_PER_ENV + storage_bytes_per_env(cfg) + update_bytes_per_env(cfg))``.
 ``ENV_BYTES_PER_ENV`` is the H1 env's own memory per env (MuJoCo Warp's ``Data`` with the preset's
 ``nconmax``/``njmax``, our buffers, graph workspaces), measured on the CPU device by
 :func:`measure_env_bytes_per_env` (resident memory of the process at two env counts; the slope);
-the PPO rollout storage is counted from its tensor shapes. The GPU keeps the same arrays, so the
-same count is used there (an estimate: allocator rounding and CUDA graphs add a little).
+the PPO rollout storage is counted from its tensor shapes; the PPO update's working memory
+(activations and gradients of the batch) is ``UPDATE_BYTES_PER_STEP_UNIT`` per rollout step and hidden
+unit, fitted to ``experiments/measure_env_memory.py --device cpu --sizes 64 512`` (paper preset: 258 KiB
+per env for env + one PPO update, 2 CPU cores, 2026-12-20; 255 KiB at 32 -> 256 envs). The GPU keeps
+the same arrays, so the same count is used there (an estimate; the experiment measures it on a GPU).
 """
 
 from __future__ import annotations
@@ -19,6 +22,11 @@ ENV_BYTES_PER_ENV = 85_714
 """H1 env memory per env [bytes], ``paper`` env config (leg collisions), measured on the CPU with
 ``python -m warploco.rl.resources 64 512`` (2 CPU cores, 2026-12-20: resident set +13.2 MB for 64
 envs, +51.6 MB for 512 envs; 256 -> 2048 envs gave 82,697 B/env)."""
+
+UPDATE_BYTES_PER_STEP_UNIT = 3.62
+"""PPO update memory per env, per rollout step and per hidden unit of actor + critic [bytes]: from the
+paper-preset measurement (258 KiB/env) minus the env (ENV_BYTES_PER_ENV) and the rollout storage, over
+24 steps x 1792 hidden units."""
 
 FIXED_BYTES = 2 * 1024**3
 """Allowance for everything that does not grow with the env count (model, kernels, torch) [bytes]."""
@@ -35,9 +43,20 @@ def storage_bytes_per_env(cfg) -> int:
     return 4 * (cfg.runner.num_steps_per_env * per_step + 2 * (k_obs.POLICY_OBS_DIM + k_obs.CRITIC_OBS_DIM))
 
 
+def update_bytes_per_env(cfg) -> int:
+    """PPO update working memory per env [bytes] (:data:`UPDATE_BYTES_PER_STEP_UNIT`)."""
+    p = cfg.runner.policy
+    units = sum(p.actor_hidden_dims) + sum(p.critic_hidden_dims)
+    return int(UPDATE_BYTES_PER_STEP_UNIT * cfg.runner.num_steps_per_env * units)
+
+
+def bytes_per_env(cfg) -> int:
+    return ENV_BYTES_PER_ENV + storage_bytes_per_env(cfg) + update_bytes_per_env(cfg)
+
+
 def estimate_bytes(cfg, num_envs: int) -> int:
     """Device memory [bytes] a training run of ``cfg`` with ``num_envs`` envs on one device needs."""
-    return int(FIXED_BYTES + num_envs * (ENV_BYTES_PER_ENV + storage_bytes_per_env(cfg)))
+    return int(FIXED_BYTES + num_envs * bytes_per_env(cfg))
 
 
 def available_bytes(device: str) -> tuple[int, str]:
@@ -70,7 +89,7 @@ def check_memory(cfg, num_envs: int, device: str, *, available: int | None = Non
     if available is None:
         available, what = available_bytes(device)
     if need > available:
-        per_env = ENV_BYTES_PER_ENV + storage_bytes_per_env(cfg)
+        per_env = bytes_per_env(cfg)
         fits = max(0, int((available - FIXED_BYTES) // per_env))
         raise MemoryError(
             f"--num-envs {num_envs}: needs about {_gb(need)} on {device} ({per_env / 1024:.0f} KiB per env, "

@@ -78,6 +78,13 @@ def _now() -> str:
     return datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
 
 
+def _motions_record(motions: Path | None) -> dict | None:
+    """The motion library's absolute path (a resume from another folder still finds it) and sha256."""
+    if motions is None:
+        return None
+    return {"path": str(Path(motions).resolve()), "sha256": sha256(motions)}
+
+
 def make_manifest(cfg, *, seed: int, motions: Path | None, init: Path | None, world_size: int = 1) -> dict:
     """The ``run.json`` of a new run of ``cfg`` (a ``TrainCfg``)."""
     return {
@@ -88,7 +95,7 @@ def make_manifest(cfg, *, seed: int, motions: Path | None, init: Path | None, wo
         "num_envs": int(cfg.num_envs),
         "max_env_steps": int(cfg.max_env_steps),
         "budget_history": [],
-        "motions": {"path": str(motions), "sha256": sha256(motions)} if motions is not None else None,
+        "motions": _motions_record(motions),
         "init": str(init) if init is not None else None,
         "world_size": int(world_size),
         "code_version": code_version(),
@@ -110,7 +117,7 @@ def manifest_from_checkpoint(ckpt, *, seed: int, motions: Path | None) -> dict:
         "num_envs": int(m["num_envs"]),
         "max_env_steps": updates * int(m["num_envs"]) * int(rc["num_steps_per_env"]),
         "budget_history": [],
-        "motions": {"path": str(motions), "sha256": sha256(motions)} if motions is not None else None,
+        "motions": _motions_record(motions),
         "init": m.get("init"),
         "world_size": int((ckpt.state or {}).get("world_size", 1)),
         "code_version": code_version(),
@@ -165,12 +172,13 @@ def check_resume(manifest: dict, cfg, *, seed: int, motions: Path | None, run_di
             raise FileNotFoundError(f"--motions {motions}: no such file (the run trains on {rec['path']})")
         digest = sha256(motions)
         if digest != rec["sha256"]:
-            what = "has changed since the run started" if str(motions) == rec["path"] else "differs from the run's"
+            same = str(Path(motions).resolve()) == rec["path"]
+            what = "has changed since the run started" if same else "differs from the run's"
             raise ValueError(
                 f"--motions {motions}: content (sha256 {digest[:12]}) {what} {rec['path']} "
                 f"(sha256 {rec['sha256'][:12]}, {where})"
             )
-        if str(motions) != rec["path"]:
+        if str(Path(motions).resolve()) != rec["path"]:
             log.info("--motions %s: same content as the run's %s", motions, rec["path"])
     budget = int(cfg.max_env_steps)
     if budget < env_steps_done:

@@ -144,6 +144,9 @@ class WarplocoRunner(OnPolicyRunner):
         # ``save_every`` updates, at the end of the learn() call and when a stop is asked for; rsl-rl's
         # own saves inside learn() are ignored (save() while _in_learn and not _saving).
         self.save_every = int(cfg.runner.save_interval)
+        self.writes_checkpoints = log_dir is not None and dist is None
+        """Checkpoints from the per-update hook (train() turns it on for every rank of a distributed run,
+        whose rank 0 alone writes); off for a runner without a log folder."""
         self.on_update: list = []
         """Per-update callbacks ``fn(runner, row)`` after the update's CSV row (and its checkpoint,
         if due) are written; ``runner.checkpoint_path`` names the newest checkpoint."""
@@ -239,7 +242,7 @@ class WarplocoRunner(OnPolicyRunner):
 
                 r = self.stop_check()
                 reason = (r or "stop asked on another rank") if any_rank(r is not None) else None
-        if due or reason:
+        if (due or reason) and self.writes_checkpoints:
             self.write_checkpoint()
         for fn in self.on_update:
             fn(self, row)
@@ -652,6 +655,7 @@ def train(
         raise
 
     total = cfg.iterations_for_budget
+    runner.writes_checkpoints = True  # rank 0 writes them; every rank gathers its state for them
     if chunk_iterations is not None:
         runner.save_every = chunk_iterations
     runner.progress = progress
