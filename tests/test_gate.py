@@ -154,6 +154,10 @@ def test_response_time_of_a_delayed_step():
     assert table["turn_left"]["response_s"] == pytest.approx(0.30)
     assert table["walk_1.0"]["reach_frac"] == 1.0
     assert table["stand"]["response_s"] is None
+    # one step at the command right after the change is no response: the window must be whole
+    tr.base_vel[since == 0] = tr.command[since == 0][:, :3]
+    table = {r["scenario"]: r for r in g.compute_table(tr)}
+    assert table["walk_1.0"]["response_s"] == pytest.approx(0.30)
 
 
 def test_drift_is_per_segment_not_pooled(schedule):

@@ -281,7 +281,8 @@ def _response(x, target, seg, in_k, alive, since, dt, gate: GateCfg) -> tuple[fl
     cs = np.cumsum(np.concatenate([np.zeros((1, E)), xs], axis=0), axis=0)
     lo = np.maximum(np.arange(T)[:, None] - np.minimum(since, w - 1), 0)
     trailing = (cs[np.arange(T)[:, None] + 1, np.arange(E)] - cs[lo, np.arange(E)]) / (np.arange(T)[:, None] + 1 - lo)
-    ok = (np.sign(target) * trailing >= gate.response_frac * abs(target)) & in_k & alive
+    full = since >= w - 1  # a whole 0.1 s window inside the segment (one lucky step is no response)
+    ok = (np.sign(target) * trailing >= gate.response_frac * abs(target)) & in_k & alive & full
     t_idx, e_idx = np.nonzero(in_k)
     key = e_idx.astype(np.int64) * (int(seg.max()) + 1) + seg[t_idx, e_idx]
     uniq, inv = np.unique(key, return_inverse=True)
