@@ -566,6 +566,8 @@ def train(
                 "or use another --out"
             )
 
+    if dist is not None and torch.distributed.is_initialized():
+        torch.distributed.barrier()  # every rank has checked the folder before rank 0 writes to it
     created = main and not run_dir.exists()
     lock = None
     written: list[Path] = []
