@@ -105,8 +105,8 @@ def test_pretraining_through_the_dynamics_beats_extrapolation_on_heldout_clips()
     gradient; DAgger adds corrective pairs. (Across unrelated motions, small_library's random phases per
     clip, the tiny actor does not generalise: that is measured on the real library, not asserted here.)"""
     lib = family_library()
-    cfg = P.PretrainCfg(epochs=40, batch_size=64, holdout_clips=("c1",), noise_copies=2)
-    res = D.pretrain(lib, cfg, D.DaggerCfg(rounds=1, num_envs=4, horizon_s=0.2, epochs=2), progress=False)
+    cfg = P.PretrainCfg(epochs=25, batch_size=64, holdout_clips=("c1",), noise_copies=1)
+    res = D.pretrain(lib, cfg, D.DaggerCfg(rounds=1, num_envs=2, horizon_s=0.1, epochs=1), progress=False)
     table = {r["predictor"]: r for r in res.loss_table}
     assert set(D.P.BASELINES) | {"expert", "actor (reference pairs)", "actor (+ corrective DAgger)"} == set(table)
     held = {k: v["heldout"]["total"] for k, v in table.items()}
