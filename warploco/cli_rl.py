@@ -89,8 +89,7 @@ def train(
     from warploco.warp_setup import resolve_device
 
     world = nproc if nproc > 1 else max(1, int(os.environ.get("WORLD_SIZE", "1")))
-    local = int(os.environ.get("LOCAL_RANK", "0"))
-    check_memory(cfg, -(-cfg.num_envs // world), resolve_device(device or (f"cuda:{local}" if world > 1 else None)))
+    check_memory(cfg, -(-cfg.num_envs // world), resolve_device(device))  # per rank (its device alike)
     from warploco.rl import distributed as wl_dist
     from warploco.rl import train as _train
 
