@@ -58,6 +58,9 @@ def pretrain(
 
     if Path(out).suffix != ".pt":
         raise ValueError(f"--out {out}: the actor checkpoint must be a .pt file")
+    from warploco.rl.resources import check_output_file
+
+    check_output_file(out)  # before the pretraining, not after it (issue 22)
     for name, v in (("epochs", epochs), ("batch-size", batch_size), ("dagger-envs", dagger_envs)):
         if v < 1:
             raise ValueError(f"--{name} must be >= 1, got {v}")
