@@ -89,6 +89,9 @@ def test_run_json_records_the_run_and_resume_extends_it(run):
     assert sorted(p.name for p in d.glob("model_*.pt")) == ["model_2.pt", "model_3.pt"]
     c = ck.load_checkpoint(d / "model_3.pt")
     assert c.data["iter"] == 3 and c.state["updates"] == 3
+    from warploco.export.policy import checkpoint_iteration
+
+    assert checkpoint_iteration(c) == 3  # the policy sidecar's `iteration`
 
 
 def test_resume_of_a_complete_run_trains_nothing_and_says_so(run, caplog):
