@@ -74,7 +74,8 @@ def main() -> None:
 
         a.motions = build_default_library(a.out.parent / "default_motions.npz", device=a.device)
         summary["motions"] = str(a.motions)
-    resume = any(a.run.glob("model_*.pt"))
+    # a run folder with run.json but no checkpoint yet (killed early) resumes from the start
+    resume = (a.run / "run.json").exists() or any(a.run.glob("model_*.pt"))
     if not resume and a.resume_from is not None:
         carried = ck.load_checkpoint(a.resume_from, device="cpu")
         if not carried.state:

@@ -49,7 +49,7 @@ def test_retarget_skips_a_bad_clip(amass_root, tmp_path, capsys):
     args = ["retarget", "--amass-root", str(broken), "--clips", str(clips), "--out", str(strict), "--device", "cpu"]
     with pytest.raises(SystemExit) as exc:
         cli.main([*args, "--strict"])
-    assert exc.value.code != 0
+    assert exc.value.code == 2  # bad input, like the rest of the CLI
     assert not strict.exists() and not strict.with_suffix(".report.json").exists()
 
 
@@ -64,5 +64,5 @@ def test_retarget_bad_inputs_write_nothing(amass_root, tmp_path, extra):
     out = tmp_path / "lib.npz"
     with pytest.raises(SystemExit) as exc:
         cli.main(["retarget", "--amass-root", str(amass_root), "--out", str(out), "--device", "cpu", *extra])
-    assert exc.value.code != 0
+    assert exc.value.code == 2
     assert list(tmp_path.iterdir()) == []

@@ -197,12 +197,12 @@ def retarget(
     out = Path(out)
     if out.suffix != ".npz":
         log.error("--out %s: the motion library must be an .npz file", out)
-        sys.exit(1)
+        sys.exit(2)
     config = _retarget.RetargetConfig()
     if batch_frames is not None:
         if batch_frames < 1:
             log.error("--batch-frames must be >= 1, got %d", batch_frames)
-            sys.exit(1)
+            sys.exit(2)
         config = dataclasses.replace(config, max_batch_frames=batch_frames)
     try:
         paths = amass.select_clips(amass_root, clips)
@@ -212,11 +212,11 @@ def retarget(
         )  # fmt: skip
     except (ValueError, RuntimeError) as exc:  # bad inputs (ClipError, BodyModelError are ValueErrors)
         log.error("%s", exc)
-        sys.exit(1)
+        sys.exit(2)
     print(quality.format_table(result.report))
     if result.library is None:
         log.error("no clip could be retargeted; nothing written")
-        sys.exit(1)
+        sys.exit(2)
     n = len(result.report["clips"])
     log.info("wrote %s (%d clips, %d frames) and %s", out, n, result.report["timing"]["frames"],
              out.with_suffix(".report.json"))  # fmt: skip
