@@ -23,7 +23,9 @@ The experiment folder ``--out``::
     motions.npz            training motions: --motions, or --amass retargeted, or the repo's set (synthetic + CMU)
     pretrain/actor_*.pt    pretrained actors (bc, bc_dagger, no_fk; or --actor carried in)
     runs/<group>/s<seed>/  rl/train.py's run folder (train.csv, model_<updates>.pt) + fig2_run.json, worker.log,
-                           eval/evals.csv (a row per evaluated checkpoint), eval/eval_<updates>.csv (its table)
+                           eval/evals.csv (a row per evaluated checkpoint), eval/eval_<updates>.csv (its table),
+                           eval/rollout_<updates>.npz (the last checkpoint's evaluation, first 16 envs recorded:
+                           experiments/gait_table.py measures how human-like the gait is)
 
 Each run is a worker process (this script with ``--worker``); ``--concurrent`` of them share the GPU.
 A job ends by ``--time-limit-s``: workers stop at a chunk boundary with a checkpoint (killed at the
@@ -127,9 +129,14 @@ def milestones(spec: dict) -> list[int]:
     return sorted({*range(spec["eval_iters"], total + 1, spec["eval_iters"]), total})
 
 
-EVAL_FIELDS = ["updates", "env_steps", "walks_on_command", "horizon_s", "vel_error", "yaw_error", "hand_error",
-               "fall_rate", "episode_length_s", "foot_slip", "action_rate", "prior", "eval_s"]  # fmt: skip
-"""Columns of ``eval/evals.csv``: the overall row of each evaluated checkpoint's table."""
+EVAL_FIELDS = ["updates", "env_steps", "walks_on_command", "gate_pass_frac", "horizon_s", "vel_error",
+               "yaw_error", "hand_error", "fall_rate", "episode_length_s", "foot_slip", "action_rate", "prior",
+               "eval_s"]  # fmt: skip
+"""Columns of ``eval/evals.csv``: the overall row of each evaluated checkpoint's table, the strict gate
+(``walks_on_command``) and the fraction of its rows (every gate scenario and ``all``; a missing one
+fails) that pass the gate (``gate_pass_frac``)."""
+RECORD_ENVS = 16
+"""Envs recorded in the last checkpoint's evaluation rollout (the gait measures)."""
 
 
 def worker(run: Path, deadline: float) -> None:
@@ -167,13 +174,19 @@ def worker(run: Path, deadline: float) -> None:
                 break
             t0 = time.time()
             csv_out = run / "eval" / f"eval_{u}.csv"
+            last = u == milestones(spec)[-1]
             e = ev.evaluate(checkpoints(run)[u], num_envs=spec["eval_envs"],  # held-out eval seed
-                            device=spec["device"], motions=spec["motions"], out_csv=csv_out)  # fmt: skip
+                            device=spec["device"], motions=spec["motions"], out_csv=csv_out,
+                            record=run / "eval" / f"rollout_{u}.npz" if last else None,
+                            record_envs=min(RECORD_ENVS, spec["eval_envs"]))  # fmt: skip
             overall = next(r for r in e.table if r["scenario"] == "all")
+            passed = {r["scenario"] for r in e.table if r["pass"]}  # every scenario and "all"; missing ones fail
+            gate_frac = len(passed & {*ev.SCENARIOS, "all"}) / (len(ev.SCENARIOS) + 1)
             eval_s = time.time() - t0
             per_it = cfg.num_envs * cfg.runner.num_steps_per_env
             evals.append({**overall, "updates": u, "env_steps": u * per_it, "walks_on_command": int(e.walks_on_command),
-                          "horizon_s": e.horizon_s, "eval_s": round(eval_s, 2)})  # fmt: skip
+                          "gate_pass_frac": round(gate_frac, 4), "horizon_s": e.horizon_s,
+                          "eval_s": round(eval_s, 2)})  # fmt: skip
             write_csv(run / "eval" / "evals.csv", sorted(evals, key=lambda r: int(r["updates"])), EVAL_FIELDS)
             log.info("%s: update %d evaluated (walks on command: %s)", run, u, e.walks_on_command)
     if not spec["keep_checkpoints"]:

@@ -2,8 +2,11 @@
 
     python experiments/gait_table.py --rollout scratch=runs/r_scratch.npz --rollout amass_init=runs/r_amass.npz \\
         --motions runs/lib/default.npz --out gait.json --plot gait.png
+    python experiments/gait_table.py --fig2 runs/fig2 --motions runs/fig2/motions.npz --out gait.json --plot
 
-Rows: each ``--rollout`` (``NAME=PATH`` or ``PATH``; ``warploco eval --record``), the human clips of
+Rows: each ``--rollout`` (``NAME=PATH``, ``NAME=PATH1,PATH2,...`` pooled into one row, or ``PATH``;
+``warploco eval --record``); with ``--fig2 FOLDER`` also one row per arm of an ``experiments/fig2.py``
+folder, its seeds pooled (each run's newest ``eval/rollout_<updates>.npz``); the human clips of
 ``--motions`` (every clip of the library; forward-walking strides only, as for the rollouts) and the
 parameter-free baseline ``default_pose`` (the H1's standing pose held still: no strides, its joint-angle
 distance to the humans and its prior score). Columns per forward-speed bin (``--speed-bins``): strides,
@@ -66,14 +69,35 @@ def default_pose_ee():
     return qpos[7:], sites[0] - qpos[None, 0:3]  # identity root orientation: heading frame = world
 
 
-def parse_rollouts(items: list[str]) -> list[tuple[str, Path]]:
+def parse_rollouts(items: list[str]) -> list[tuple[str, list[Path]]]:
+    """``NAME=PATH[,PATH...]`` or ``PATH`` -> (row name, rollout files)."""
     out = []
     for i, s in enumerate(items):
-        name, _, path = s.rpartition("=") if "=" in s else (f"rollout{i + 1}", "", s)
-        out.append((name, Path(path)))
-    names = [n for n, _ in out]
-    if len(set(names)) != len(names):
-        raise ValueError(f"--rollout: row names must differ, got {names}")
+        name, _, paths = s.partition("=") if "=" in s else (f"rollout{i + 1}", "", s)
+        out.append((name, [Path(p) for p in paths.split(",") if p]))
+    return out
+
+
+def fig2_rollouts(folder: Path) -> list[tuple[str, list[Path]]]:
+    """(arm, the newest ``eval/rollout_<updates>.npz`` of each of its seeds) of an experiments/fig2.py folder."""
+    import re
+
+    path = folder / "fig2.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"--fig2 {folder}: not an experiments/fig2.py folder (no fig2.json)")
+    man = json.loads(path.read_text())
+    out = []
+    for arm, group in man.get("arms", {}).items():
+        files = []
+        for s in man.get("seeds", []):
+            have = {int(m.group(1)): p for p in (folder / "runs" / group / f"s{s}" / "eval").glob("rollout_*.npz")
+                    if (m := re.fullmatch(r"rollout_(\d+)\.npz", p.name))}  # fmt: skip
+            if have:
+                files.append(have[max(have)])
+        if files:
+            out.append((arm, files))
+        else:
+            log.warning("%s: arm %s has no evaluation rollout yet (eval/rollout_<updates>.npz)", folder, arm)
     return out
 
 
@@ -129,7 +153,12 @@ def run(a) -> dict:
     from warploco.rl import gait as G
 
     edges = [float(x) for x in a.speed_bins.split(",") if x]
-    rollouts = parse_rollouts(a.rollout)
+    rollouts = parse_rollouts(a.rollout) + (fig2_rollouts(a.fig2) if a.fig2 is not None else [])
+    names = [n for n, _ in rollouts]
+    if len(set(names)) != len(names) or "human_clips" in names or "default_pose" in names:
+        raise ValueError(f"--rollout/--fig2: row names must differ and not be human_clips/default_pose, got {names}")
+    if not rollouts:
+        raise ValueError("no rollout: pass --rollout NAME=PATH or --fig2 FOLDER")
     if not a.motions.is_file():
         raise FileNotFoundError(f"--motions {a.motions}: no such file")
     lib = MotionLibrary.load(a.motions)
@@ -137,8 +166,8 @@ def run(a) -> dict:
     library = prior_library(lib.q, lib.end_effectors_heading(), cfg)
     human = G.series_from_motion_library(lib)
     sources: dict[str, list] = {}
-    for name, path in rollouts:
-        sources[name] = G.series_from_rollout(load_rollout(path), contacts=a.contacts)
+    for name, paths in rollouts:
+        sources[name] = [s for p in paths for s in G.series_from_rollout(load_rollout(p), contacts=a.contacts)]
     sources["human_clips"] = human
     rows, strides_by_row = [], {}
     for name, series in sources.items():
@@ -152,7 +181,7 @@ def run(a) -> dict:
         r["arm_amp_deg"] = math.degrees(r["arm_amp"]) if math.isfinite(r["arm_amp"]) else math.nan
     sj = G.strict_json_value
     result = {
-        "rollouts": {n: str(p) for n, p in rollouts},
+        "rollouts": {n: [str(p) for p in ps] for n, ps in rollouts},
         "motions": str(a.motions),
         "human_clips": list(lib.clip_names),
         "speed_bins": edges,
@@ -181,6 +210,7 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--rollout", action="append", default=[], help="NAME=PATH or PATH of a rollout .npz (repeat)")
     p.add_argument("--rollout2", action="append", default=[], help="a second rollout (same as another --rollout)")
+    p.add_argument("--fig2", type=Path, default=None, help="experiments/fig2.py folder: one row per arm")
     p.add_argument("--motions", type=Path, required=True, help="motion library .npz (the human clips)")
     p.add_argument("--out", type=Path, required=True, help="JSON output")
     p.add_argument("--plot", type=Path, nargs="?", const=True, default=None, help="PNG (default: --out with .png)")

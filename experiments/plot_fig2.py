@@ -4,8 +4,11 @@
 
 Writes under ``--out`` (default: the experiment folder)::
 
-    fig2.png           mean return and mean episode length vs env steps, one line per arm: the mean
-                       over seeds and its 95 % t-interval (shaded), the 90 %-of-max-length line
+    fig2.png           top: training mean return and mean episode length vs env steps, one line per arm:
+                       the mean over seeds and its 95 % t-interval (shaded), the 90 %-of-max-length line;
+                       bottom: the evaluated checkpoints (held-out seed): episode length [s] and the
+                       strict gate (fraction of gate rows passing, mean +- CI over seeds; markers: the
+                       fraction of seeds that walk on command)
     fig2_summary.csv   one row per arm (:data:`SUMMARY_FIELDS`)
     fig2_eval.csv      the evaluation table per arm and scenario: mean and 95 % CI over seeds of the
                        newest evaluated checkpoint of each run
@@ -178,8 +181,14 @@ def read_csv(path: Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
+def _num(v) -> float:
+    """A CSV cell as a float; an empty cell (a metric that does not apply, e.g. a scenario row's
+    ``episode_length_s`` in the strict table) or a missing column is NaN."""
+    return float(v) if v not in ("", None) else math.nan
+
+
 def column(rows: list[dict], key: str) -> np.ndarray:
-    return np.array([float(r[key]) if r[key] not in ("", None) else math.nan for r in rows])
+    return np.array([_num(r.get(key)) for r in rows])
 
 
 def max_episode_steps(run: Path) -> float:
@@ -222,6 +231,10 @@ def load_run(run: Path, budget: float) -> dict | None:
             "c_walks_on_command": steps_to(ev_steps, walks),
         },
         "eval_table": read_csv(run / "eval" / f"eval_{last_eval}.csv") if last_eval is not None else [],
+        "eval_steps": ev_steps,
+        "eval_length": column(evals, "episode_length_s") if evals else np.zeros(0),
+        "gate_frac": column(evals, "gate_pass_frac") if evals else np.zeros(0),
+        "walks": walks.astype(float),
         "budget": budget,
     }
 
@@ -255,6 +268,17 @@ def arm_curve(runs: list[dict], key: str) -> tuple[np.ndarray, np.ndarray, np.nd
     return runs[0]["steps"][:n], np.array([s[0] for s in stats]), np.array([s[1] for s in stats])
 
 
+def arm_eval_curve(runs: list[dict], key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(env steps, mean, ci95) of an evaluated-checkpoint series over an arm's runs, up to its shortest."""
+    have = [r for r in runs if len(r["eval_steps"])]
+    if not have:
+        return np.zeros(0), np.zeros(0), np.zeros(0)
+    n = min(len(r["eval_steps"]) for r in have)
+    vals = np.stack([r[key][:n] for r in have])
+    stats = [mean_ci(vals[:, i]) for i in range(n)]
+    return have[0]["eval_steps"][:n], np.array([s[0] for s in stats]), np.array([s[1] for s in stats])
+
+
 def summarize(man: dict, arms: dict[str, list[dict]]) -> tuple[list[dict], list[dict]]:
     """(summary rows, eval-table rows); see the module docstring."""
     rows, eval_rows = [], []
@@ -277,7 +301,7 @@ def summarize(man: dict, arms: dict[str, list[dict]]) -> tuple[list[dict], list[
             per = [next((x for x in t if x["scenario"] == scen), None) for t in tables]
             er = {"arm": arm, "scenario": scen, "runs": len(tables)}
             for m in EVAL_METRICS:
-                er[f"{m}_mean"], er[f"{m}_ci95"] = mean_ci([float(p[m]) for p in per if p is not None])
+                er[f"{m}_mean"], er[f"{m}_ci95"] = mean_ci([_num(p.get(m)) for p in per if p is not None])
                 if scen == "all":
                     row[f"eval_{m}_mean"], row[f"eval_{m}_ci95"] = er[f"{m}_mean"], er[f"{m}_ci95"]
             eval_rows.append(er)
@@ -291,22 +315,31 @@ def plot(arms: dict[str, list[dict]], max_len: float, path: Path, title: str) ->
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    fig, grid = plt.subplots(2, 2, figsize=(11, 8))
+    axes = grid.ravel()
     for (arm, runs), color in zip(arms.items(), plt.rcParams["axes.prop_cycle"].by_key()["color"] * 3, strict=False):
         if not runs:
             continue
-        for ax, key in zip(axes, ("return", "length"), strict=True):
-            x, m, ci = arm_curve(runs, key)
-            ax.plot(x / 1e6, m, color=color, label=f"{arm} (n={len(runs)})")
+        for ax, key, curve in zip(axes, ("return", "length", "eval_length", "gate_frac"), (arm_curve,) * 2
+                                  + (arm_eval_curve,) * 2, strict=True):  # fmt: skip
+            x, m, ci = curve(runs, key)
+            ax.plot(x / 1e6, m, color=color, marker="." if curve is arm_eval_curve else None,
+                    label=f"{arm} (n={len(runs)})")  # fmt: skip
             ax.fill_between(x / 1e6, m - np.nan_to_num(ci), m + np.nan_to_num(ci), color=color, alpha=0.25, lw=0)
+        x, walks, _ = arm_eval_curve(runs, "walks")
+        axes[3].plot(x / 1e6, walks, color=color, ls="none", marker="s", mfc="none", label=f"{arm}: seeds walking")
     axes[1].axhline(
         EPISODE_FRACTION * max_len, color="k", ls="--", lw=0.8, label=f"{100 * EPISODE_FRACTION:.0f} % of max length"
     )
-    for ax, lab in zip(axes, ("mean return", "mean episode length [policy steps]"), strict=True):
+    labels = ("mean return (training)", "mean episode length [policy steps] (training)",
+              "eval episode length [s] (held-out seed)", "strict gate: fraction of rows passing")  # fmt: skip
+    for ax, lab in zip(axes, labels, strict=True):
         ax.set_xlabel("env steps [M]")
         ax.set_ylabel(lab)
         ax.grid(alpha=0.3)
+    axes[3].set_ylim(-0.05, 1.05)
     axes[1].legend(fontsize=8)
+    axes[3].legend(fontsize=7)
     fig.suptitle(title + "  (mean ± 95 % t-interval over seeds)")
     fig.tight_layout()
     with atomic_path(path) as tmp:

@@ -53,7 +53,9 @@ def test_tiny_experiment_end_to_end_resume_and_plot(tmp_path):
             assert [int(x["env_steps"]) for x in rows] == [64, 128, 192]
             evals = list(csv.DictReader(open(run / "eval" / "evals.csv")))
             assert [int(e["updates"]) for e in evals] == [2, 3]  # every 2 updates and the last
-            assert (run / "eval" / "eval_3.csv").exists()
+            assert (run / "eval" / "eval_3.csv").exists() and (run / "eval" / "rollout_3.npz").exists()
+            assert not (run / "eval" / "rollout_2.npz").exists()  # only the last checkpoint's evaluation
+            assert all(0 <= float(e["gate_pass_frac"]) <= 1 for e in evals)
             spec = json.loads((run / "fig2_run.json").read_text())
             assert (spec["init"] is not None) == (arm == "amass_init") and spec["seed"] == s
     # a job that died after update 2: the next job resumes from model_2.pt and reproduces update 3
@@ -78,6 +80,13 @@ def test_tiny_experiment_end_to_end_resume_and_plot(tmp_path):
     assert [s["arm"] for s in summary] == ["amass_init", "scratch"] and all(s["runs"] == "2" for s in summary)
     scratch = summary[1]
     assert scratch["c_walks_on_command_text"].startswith("> 192") or scratch["c_walks_on_command_reached"] == "2/2"
+    # the gait table over the folder: one row per arm (seeds pooled), the humans and the baseline
+    import gait_table
+
+    gait_table.main(["--fig2", str(out), "--motions", str(lib), "--out", str(tmp_path / "gait.json")])
+    res = json.loads((tmp_path / "gait.json").read_text())
+    assert len(res["rollouts"]["amass_init"]) == 2 and res["series"]["scratch"] >= 2
+    assert {r["row"] for r in res["rows"]} == {"amass_init", "scratch", "human_clips", "default_pose"}
 
 
 def _synthetic_experiment(root: Path) -> None:
@@ -102,10 +111,11 @@ def _synthetic_experiment(root: Path) -> None:
                              "mean_episode_length": 50.0 if ca is not None and st >= ca else 10.0,
                              "lin_vel_error": 0.1 if st >= cb else 0.5})  # fmt: skip
             _write_csv(run / "train.csv", rows)
-            evals = [{"updates": u, "env_steps": 100 * u, "walks_on_command": int(cc is not None and 100 * u >= cc)}
-                     for u in (5, 10)]  # fmt: skip
+            evals = [{"updates": u, "env_steps": 100 * u, "walks_on_command": int(cc is not None and 100 * u >= cc),
+                      "gate_pass_frac": 0.1 * u + 0.1 * s, "episode_length_s": u + s} for u in (5, 10)]  # fmt: skip
             _write_csv(run / "eval" / "evals.csv", evals)
             table = [{"scenario": sc, **{m: 0.1 * (s + 1) for m in P.EVAL_METRICS}} for sc in ("walk_0.5", "all")]
+            table[0]["episode_length_s"] = None  # as in the strict table: a scenario row has no episode length
             _write_csv(run / "eval" / "eval_10.csv", table)
 
 
@@ -142,6 +152,14 @@ def test_summary_steps_to_thresholds_censoring_and_intervals(tmp_path):
     assert a["eval_vel_error_mean"] == pytest.approx(0.2)
     assert a["eval_vel_error_ci95"] == pytest.approx(T975[2] * 0.1 / math.sqrt(3), rel=1e-5)
     assert [(e["arm"], e["scenario"]) for e in eval_rows][:2] == [("amass_init", "walk_0.5"), ("amass_init", "all")]
+    assert math.isnan(eval_rows[0]["episode_length_s_mean"]) and eval_rows[1]["episode_length_s_mean"] == pytest.approx(
+        0.2
+    )
+    # evaluated-checkpoint curves: mean over seeds (0.5, 0.6, 0.7 at 500 env steps; walking seeds 2/3 at 500)
+    x, m, ci = P.arm_eval_curve(arms["amass_init"], "gate_frac")
+    assert list(x) == [500, 1000] and m == pytest.approx([0.6, 1.1]) and ci[0] == pytest.approx(T975[2] * 0.1 / 3**0.5)
+    assert P.arm_eval_curve(arms["amass_init"], "walks")[1] == pytest.approx([2 / 3, 1.0])
+    assert P.arm_eval_curve(arms["scratch"], "eval_length")[1] == pytest.approx([6.0, 11.0])
     # curves: mean over seeds per row; the PNG and CSVs are written
     x, m, ci = P.arm_curve(arms["amass_init"], "return")
     assert x[-1] == 1000 and m[-1] == pytest.approx(4) and ci[-1] == pytest.approx(a["final_return_ci95"])
