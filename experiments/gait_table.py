@@ -13,9 +13,11 @@ distance to the humans and its prior score). Columns per forward-speed bin (``--
 mean speed [m/s], step frequency [Hz], stride length [m], foot clearance [m], double support [-],
 arm-swing amplitude [deg], arm phase to the opposite leg [deg] (0: left arm with right leg, as humans),
 mean per-joint Wasserstein-1 distance of the joint angles to the human clips' frames of the same bin
-[rad] and the motion prior phi (the env's formula; ``--policy-json``'s prior settings, else the
-``paper`` preset's). Definitions: :mod:`warploco.rl.gait`. The JSON (strict: no NaN) has the rows and
-every stride; ``--plot`` draws step frequency and stride length against speed per row.
+[rad] (for the human row: each clip against the other clips, the humans' own spread) and the motion
+prior phi (the human clips' frames are in the prior's library: about 1 for them; the env's formula,
+``--policy-json``'s prior settings, else the ``paper`` preset's). Definitions: :mod:`warploco.rl.gait`.
+The JSON (strict: no NaN) has the rows and every stride; ``--plot`` draws step frequency and stride
+length against speed per row.
 """
 
 from __future__ import annotations
@@ -174,6 +176,8 @@ def run(a) -> dict:
         for r in G.bin_measures(series, edges=edges, reference=human, prior_library=library, prior_cfg=cfg):
             rows.append({"row": name, **r})
         strides_by_row[name] = G.all_strides(series)
+    for r, loo in zip([r for r in rows if r["row"] == "human_clips"], G.leave_one_out_w1(human, edges), strict=True):
+        r["joint_w1"] = loo  # the humans' own spread (each clip against the others), not 0 against themselves
     q0, ee0 = default_pose_ee()
     for r in G.pose_baseline_rows(q0, ee0, reference=human, edges=edges, prior_library=library, prior_cfg=cfg):
         rows.append({"row": "default_pose", **r})

@@ -130,6 +130,15 @@ def test_wasserstein_distance_known_values():
     assert math.isnan(G.wasserstein_1d([], [1.0]))
 
 
+def test_leave_one_out_spread_of_a_reference_set():
+    same = [scripted(), scripted()]
+    assert G.leave_one_out_w1(same)[0] == 0.0  # identical clips: no spread
+    mixed = [scripted(hip_amp=0.35), scripted(hip_amp=0.45)]
+    loo = G.leave_one_out_w1(mixed)
+    assert loo[0] > 0.0 and all(math.isnan(x) for x in loo[1:])  # one bin has strides of both; others none
+    assert math.isnan(G.leave_one_out_w1([scripted()])[0])  # one series: no spread
+
+
 def test_prior_phi_equals_the_kernel():
     import warp as wp
 

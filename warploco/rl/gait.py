@@ -41,7 +41,8 @@ The stride-frequency components are one-period Fourier coefficients over the str
 measure, the circular mean of ``arm_phase``, the mean over joints of the 1-D Wasserstein distance
 (:func:`wasserstein_1d`) between this row's joint angles (frames of the bin's strides) and the
 reference's (the human clips' frames of the same bin) [rad], and the mean motion prior ``phi``
-(:func:`prior_phi`, the env's formula on the host) of the bin's frames.
+(:func:`prior_phi`, the env's formula on the host) of the bin's frames. The reference set's own
+spread (:func:`leave_one_out_w1`: each clip against the other clips) is the floor of ``joint_w1``.
 """
 
 from __future__ import annotations
@@ -484,6 +485,27 @@ def pose_baseline_rows(
         row["prior_phi"] = phi
         rows.append(row)
     return rows
+
+
+def leave_one_out_w1(series: Sequence[GaitSeries], edges: Sequence[float] = DEFAULT_SPEED_BINS) -> list[float]:
+    """Per speed bin, the natural spread of a reference set itself: the mean over its series (with
+    strides in the bin) of :func:`joint_distance` between that series' frames and the other series'
+    frames of the bin [rad]; NaN with fewer than two such series. The floor a gait's ``joint_w1`` can
+    be compared with (a set against itself reads 0)."""
+    bins = bin_strides(series, edges)
+    out = []
+    for members in bins:
+        owners = sorted({i for i, _ in members})
+        if len(owners) < 2:
+            out.append(math.nan)
+            continue
+        d = []
+        for i in owners:
+            q_i = _frames(series, [m for m in members if m[0] == i], "q")
+            q_rest = _frames(series, [m for m in members if m[0] != i], "q")
+            d.append(joint_distance(q_i, q_rest))
+        out.append(float(np.mean(d)))
+    return out
 
 
 def all_strides(series: Sequence[GaitSeries]) -> list[dict]:
