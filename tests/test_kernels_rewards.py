@@ -68,7 +68,9 @@ def _np_rewards(x, cfg, dt):
     scale = np.full(terms.shape[-1], dt)
     scale[-1] = 1.0  # termination is a one-off penalty
     terms = np.where(np.isfinite(terms), terms * scale, 0.0)
-    terms = np.concatenate([terms, np.zeros((len(terms), len(kr.SHAPING_TERMS)))], axis=1)  # shaping columns: 0
+    terms = np.concatenate(
+        [terms, np.zeros((len(terms), kr.NUM_REWARD_TERMS - len(kr.EQ4_TERMS)))], axis=1
+    )  # shaping, smoothness: 0
     errors = np.stack(
         [np.sqrt(e_lin), np.abs(f["yaw_rate"] - cmd[:, 2]), np.linalg.norm(d_hand, axis=2).mean(axis=1)], axis=1
     )

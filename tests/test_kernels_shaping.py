@@ -102,7 +102,9 @@ def test_shaping_terms_match_numpy(cpu, rng):
     terms = _launch(x, cfg, dt, cpu).numpy()
     ne = len(kr.EQ4_TERMS)
     np.testing.assert_array_equal(terms[:, :ne], 0.0)  # eq. 4 columns untouched
-    np.testing.assert_allclose(terms[:, ne:], _np_shaping(x, cfg, dt), rtol=1e-5, atol=1e-6)
+    ns = ne + len(kr.SHAPING_TERMS)
+    np.testing.assert_allclose(terms[:, ne:ns], _np_shaping(x, cfg, dt), rtol=1e-5, atol=1e-6)
+    np.testing.assert_array_equal(terms[:, ns:], 0.0)  # smoothness columns untouched
     assert (terms[:, ne + kr.SHAPING_TERMS.index("feet_air_time")] > 0).any()
     assert (terms[:, ne + kr.SHAPING_TERMS.index("joint_limits")] < 0).any()
 

@@ -40,6 +40,8 @@ SHAPING_TERMS: tuple[str, ...] = (
     "joint_deviation",
 )
 """Shaping options: the columns after ``EQ4_TERMS``, written by ``kernels.rewards.shaping_terms``."""
+SMOOTH_TERMS: tuple[str, ...] = ("action_accel",)
+"""Smoothness options: the columns after ``SHAPING_TERMS``, written by ``kernels.rewards.smoothness_terms``."""
 
 
 T = TypeVar("T")
@@ -55,6 +57,7 @@ __all__ = [
     "PriorCfg",
     "TerminationCfg",
     "ResetCfg",
+    "DomainRandCfg",
     "EnvCfg",
     "from_dict",
     "to_dict",
@@ -138,6 +141,25 @@ class CommandCfg:
     from the start."""
     hand_curriculum_interval: int = 24
     """The fraction is updated on the device every this many policy steps (no host sync)."""
+    pure_yaw_prob: float = 0.0
+    """Probability that a (non-standing) goal turns on the spot: vx* = vy* = 0, yaw* uniform in
+    ``yaw_rate`` with |yaw*| >= ``min_pure_yaw``. 0 (the ``paper`` preset): goals are drawn as before,
+    with the same random draws (bitwise the old streams)."""
+    pure_backward_prob: float = 0.0
+    """Probability that a (non-standing, non-turning) goal walks straight backwards: vx* uniform in
+    ``[lin_vel_x[0], -min_backward]``, vy* = yaw* = 0."""
+    min_pure_yaw: float = 0.2
+    """Smallest |yaw*| of a pure-yaw goal [rad/s]."""
+    min_backward: float = 0.1
+    """Slowest backward speed of a pure-backward goal [m/s]."""
+    default_hands_prob: float = 0.0
+    """Probability that a goal's hand targets are the default-pose hands (the strict gate's target of
+    every non-reach scenario), drawn independently of the velocity goal."""
+    workspace_hand_targets: int = 0
+    """> 0: the hand-target set is the motion library's hands (if any) + this many targets of the
+    documented reachable workspace (:func:`warploco.kernels.commands.default_hand_targets` with
+    ``hand_joint_radius``, seed ``hand_target_seed``) + the default-pose pair, ordered by distance from
+    the default-pose hands (the curriculum starts at the default hands, not the library's median)."""
 
 
 @dataclass(kw_only=True)
@@ -210,6 +232,8 @@ class RewardCfg:
     """-w sum over joints of tau^2 [N^2 m^2]."""
     joint_deviation: RewardTermCfg = field(default_factory=lambda: RewardTermCfg(weight=0.0))
     """-w sum_j k_j |q_j - q_default_j| with k_j from ``deviation_hip/torso/arms`` (legs' pitch/knee/ankle: 0)."""
+    action_accel: RewardTermCfg = field(default_factory=lambda: RewardTermCfg(weight=0.0))
+    """Smoothness (SMOOTH_TERMS): -w |a - 2 a_prev + a_prev2|^2, the action's second difference."""
     base_height_target: float = 1.0
     """Target pelvis height [m] (the default pose stands at 1.034 m; gait bends the knees a little)."""
     air_time_threshold: float = 0.5
@@ -279,6 +303,84 @@ class ResetCfg:
 
 
 @dataclass(kw_only=True)
+class DomainRandCfg:
+    """Domain randomisation, pushes, latency and observation noise (the ``robust`` preset;
+    ``warploco/kernels/randomize.py``). Off by default: with ``enabled = False`` nothing here is read.
+
+    Model fields (per MuJoCo Warp world, drawn once when the env is built; MuJoCo Warp batches them
+    through ``put_model(batch_sizes=...)``): ``geom_friction`` (sliding, every geom: floor and robot
+    get the same value, so the contact's friction, the max of the two, is the drawn value),
+    ``body_mass`` and ``body_inertia`` (scaled together; plus ``base_added_mass`` on the pelvis),
+    ``body_ipos`` (pelvis centre of mass), ``dof_damping`` and ``dof_armature`` (actuated joints).
+    Per episode (drawn at every reset): PD gains, motor strength, action latency. Every range is
+    ``(min, max)`` with ``min <= max``; a zero-width range gives that value exactly.
+    """
+
+    enabled: bool = False
+    """Turn everything below on."""
+    friction: tuple[float, float] = (1.0, 1.0)
+    """Sliding friction coefficient of every geom [-] (absolute, > 0)."""
+    mass_scale: tuple[float, float] = (1.0, 1.0)
+    """Factor on every link's mass and inertia [-] (> 0)."""
+    base_added_mass: tuple[float, float] = (0.0, 0.0)
+    """Mass added to the pelvis [kg] (its inertia scaled with it); pelvis mass stays > 0."""
+    com_offset: tuple[float, float] = (0.0, 0.0)
+    """Offset of the pelvis centre of mass, each axis uniform in this range [m]."""
+    damping_scale: tuple[float, float] = (1.0, 1.0)
+    """Factor on the actuated joints' damping [-] (>= 0)."""
+    armature_scale: tuple[float, float] = (1.0, 1.0)
+    """Factor on the actuated joints' armature [-] (>= 0)."""
+    kp_scale: tuple[float, float] = (1.0, 1.0)
+    """Factor on each joint's PD stiffness, per episode and joint [-] (>= 0)."""
+    kd_scale: tuple[float, float] = (1.0, 1.0)
+    """Factor on each joint's PD damping, per episode and joint [-] (>= 0)."""
+    motor_strength: tuple[float, float] = (1.0, 1.0)
+    """Factor on each joint's PD torque (before the torque limit), per episode and joint [-] (>= 0)."""
+    latency_steps: tuple[int, int] = (0, 0)
+    """Action latency [policy steps], per episode: the PD controller acts on the action of k steps ago."""
+    noise_ang_vel: float = 0.0
+    """Observation noise, uniform +-this, on the base angular velocity [rad/s] (before its scale)."""
+    noise_gravity: float = 0.0
+    """... on the projected gravity [-]."""
+    noise_joint_pos: float = 0.0
+    """... on the joint angles [rad]."""
+    noise_joint_vel: float = 0.0
+    """... on the joint velocities [rad/s]."""
+    push_interval_s: tuple[float, float] = (1.0e9, 1.0e9)
+    """Time between the starts of two pushes on the pelvis, uniform in this range [s] (> 0)."""
+    push_force: tuple[float, float] = (0.0, 0.0)
+    """Push force magnitude [N] (>= 0), horizontal, direction uniform."""
+    push_duration_s: float = 0.0
+    """How long a push lasts [s] (>= 0; rounded to whole policy steps)."""
+
+    def validate(self) -> None:
+        """``ValueError`` naming the first bad field (checked whether or not ``enabled``)."""
+        lows = {
+            "friction": (0.0, False),
+            "mass_scale": (0.0, False),
+            "damping_scale": (0.0, True),
+            "armature_scale": (0.0, True),
+            "kp_scale": (0.0, True),
+            "kd_scale": (0.0, True),
+            "motor_strength": (0.0, True),
+            "push_force": (0.0, True),
+            "push_interval_s": (0.0, False),
+            "latency_steps": (0, True),
+            "base_added_mass": (None, True),
+            "com_offset": (None, True),
+        }
+        for name, (low, closed) in lows.items():
+            lo, hi = getattr(self, name)
+            if not lo <= hi:
+                raise ValueError(f"domain_rand.{name}: empty range, min {lo} > max {hi}")
+            if low is not None and not (lo >= low if closed else lo > low):
+                raise ValueError(f"domain_rand.{name}: min {lo} must be {'>=' if closed else '>'} {low}")
+        for name in ("noise_ang_vel", "noise_gravity", "noise_joint_pos", "noise_joint_vel", "push_duration_s"):
+            if not getattr(self, name) >= 0.0:
+                raise ValueError(f"domain_rand.{name} must be >= 0, got {getattr(self, name)}")
+
+
+@dataclass(kw_only=True)
 class EnvCfg:
     """The whole H1 goal-following environment."""
 
@@ -290,6 +392,7 @@ class EnvCfg:
     prior: PriorCfg = field(default_factory=PriorCfg)
     terminations: TerminationCfg = field(default_factory=TerminationCfg)
     resets: ResetCfg = field(default_factory=ResetCfg)
+    domain_rand: DomainRandCfg = field(default_factory=DomainRandCfg)
     seed: int = 0
     """Seed of every random draw in the environment (bitwise repeatable on the CPU)."""
 
@@ -330,7 +433,7 @@ class EnvCfg:
             )
         if not self.control.action_clip > 0:
             raise ValueError("control.action_clip must be > 0")
-        shaping = SHAPING_TERMS
+        shaping = SHAPING_TERMS + SMOOTH_TERMS
         for name in ("lin_vel", "yaw_rate", "hand_pos", "action", "action_rate", "prior", *shaping):
             t: RewardTermCfg = getattr(self.rewards, name)
             if t.weight < 0:
@@ -361,6 +464,28 @@ class EnvCfg:
         if self.prior.reference not in ("library", "standing_pose"):
             raise ValueError(f"prior.reference must be 'library' or 'standing_pose', got {self.prior.reference!r}")
         c = self.commands
+        for name in ("pure_yaw_prob", "pure_backward_prob", "default_hands_prob"):
+            if not 0.0 <= getattr(c, name) <= 1.0:
+                raise ValueError(f"commands.{name} must be in [0, 1], got {getattr(c, name)}")
+        if c.pure_yaw_prob + c.pure_backward_prob > 1.0:
+            raise ValueError(
+                "commands.pure_yaw_prob + commands.pure_backward_prob must be <= 1, got "
+                f"{c.pure_yaw_prob + c.pure_backward_prob}"
+            )
+        if not (c.min_pure_yaw >= 0.0 and c.min_backward >= 0.0):
+            raise ValueError(
+                f"commands.min_pure_yaw and min_backward must be >= 0, got {c.min_pure_yaw}, {c.min_backward}"
+            )
+        if c.pure_yaw_prob > 0 and c.min_pure_yaw > max(abs(c.yaw_rate[0]), abs(c.yaw_rate[1])):
+            raise ValueError(f"commands.min_pure_yaw {c.min_pure_yaw} exceeds the yaw_rate range {c.yaw_rate}")
+        if c.pure_backward_prob > 0 and not c.lin_vel_x[0] <= -c.min_backward:
+            raise ValueError(
+                "commands.pure_backward_prob > 0 needs lin_vel_x[0] <= -min_backward, got "
+                f"{c.lin_vel_x[0]}, {c.min_backward}"
+            )
+        if c.workspace_hand_targets < 0:
+            raise ValueError(f"commands.workspace_hand_targets must be >= 0, got {c.workspace_hand_targets}")
+        self.domain_rand.validate()
         if not c.hand_joint_radius > 0:
             raise ValueError(f"commands.hand_joint_radius must be > 0 rad, got {c.hand_joint_radius}")
         if not 0.0 < c.hand_curriculum_start <= 1.0:

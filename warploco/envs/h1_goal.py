@@ -13,6 +13,12 @@ Non-finite actions: entries that are NaN/Inf are replaced by 0 and counted
 (the default); with ``"error"`` :meth:`step` raises ``ValueError`` instead.
 Non-finite physics state (NaN/Inf in qpos/qvel): that env is reset inside the step and counted
 (``Env/nonfinite_states``); other envs are untouched.
+
+Domain randomisation (``cfg.domain_rand.enabled``, the ``robust`` preset; :mod:`warploco.kernels.randomize`):
+per-world friction, masses, pelvis centre of mass, joint damping and armature (drawn once, here);
+per-episode PD gains, motor strength and action latency; pushes on the pelvis; noise on the policy
+observation of every step (not on the observations :meth:`reset` / :meth:`set_command` return).
+Off: none of it runs and the env is the nominal one.
 """
 
 from __future__ import annotations
@@ -33,6 +39,7 @@ from warploco.kernels import ground as k_ground
 from warploco.kernels import kinematics as k_kin
 from warploco.kernels import observations as k_obs
 from warploco.kernels import prior as k_prior
+from warploco.kernels import randomize as k_rand
 from warploco.kernels import resets as k_reset
 from warploco.kernels import rewards as k_rew
 from warploco.kernels import terminations as k_term
@@ -123,7 +130,8 @@ class H1GoalEnv:
         mjd = mujoco.MjData(mjm)
         mujoco.mj_resetDataKeyframe(mjm, mjd, mjm.key("stand").id)
         mujoco.mj_forward(mjm, mjd)
-        self.model = mjw.put_model(mjm)
+        dr = cfg.domain_rand.enabled
+        self.model = mjw.put_model(mjm, batch_sizes=k_rand.batch_sizes(self.num_envs) if dr else None)
         # Hitting the iteration limits is normal in contact-rich falls; it is logged
         # ("Sim/solver_iterations_max") instead of printed from the kernels every step.
         self.model.opt.warn_overflow &= ~(mjw.OverflowType.ITERATIONS | mjw.OverflowType.LS_ITERATIONS)
@@ -173,6 +181,7 @@ class H1GoalEnv:
         self.action_in = z(n, na)
         self.action = z(n, na)
         self.last_action = z(n, na)
+        self.last_last_action = z(n, na)
         self.nonfinite_action_count = z(n, dtype=wp.int32)
         # Derived state
         self.base_lin_vel_h = z(n, dtype=wp.vec3)
@@ -215,7 +224,8 @@ class H1GoalEnv:
         self._all_envs = wp.array(np.ones(n, dtype=bool), dtype=wp.bool)
 
         # Params
-        self.command_params = k_cmd.command_params(cfg.commands, cfg.policy_dt)
+        self.default_hands = k_cmd.default_hand_positions(self.mj_model)
+        self.command_params = k_cmd.command_params(cfg.commands, cfg.policy_dt, self.default_hands)
         self.obs_params = k_obs.obs_params(cfg.observations)
         self.reward_params = k_rew.reward_params(cfg.rewards, cfg.policy_dt)
         self.shaping_params = k_rew.shaping_params(cfg.rewards, cfg.policy_dt)
@@ -241,7 +251,17 @@ class H1GoalEnv:
         # by distance from the typical hands: the library's median pair (where a human holds them,
         # and where the motion prior pulls the arms), else the default pose's hands.
         hand = np.asarray(hand)
-        centre = np.median(hand, axis=0) if motion_lib is not None else k_cmd.default_hand_positions(self.mj_model)
+        centre = np.median(hand, axis=0) if motion_lib is not None else self.default_hands
+        c = cfg.commands
+        if c.workspace_hand_targets > 0:
+            # The documented reachable workspace and the default-pose pair join the set, and the
+            # curriculum starts at the default hands (the strict gate's non-reach target).
+            ws = k_cmd.default_hand_targets(
+                c.workspace_hand_targets, c.hand_target_seed, joint_radius=c.hand_joint_radius
+            )
+            rows = [self.default_hands[None], ws] + ([hand] if motion_lib is not None else [])
+            hand = np.concatenate([np.asarray(r, np.float32) for r in rows], axis=0)
+            centre = self.default_hands
         hand = k_cmd.order_by_distance(hand, centre)
         self.hand_targets = wp.array(np.asarray(hand, np.float32), dtype=wp.vec3)
         self._curriculum_step = 0
@@ -269,6 +289,7 @@ class H1GoalEnv:
         )
         self.prior_feat = z(n, k_prior.feature_dim(na, 4))
         self.prior_phi = z(n)
+        self._build_domain_rand()
 
         # torch views (zero-copy; never rebound)
         t = wp.to_torch
@@ -281,6 +302,28 @@ class H1GoalEnv:
         self.errors_t = t(self.errors)
         self._action_in_t = t(self.action_in)
         self._command_t = t(self.command)
+
+    def _build_domain_rand(self) -> None:
+        """Buffers of the domain randomisation; with it on, draw every world's model fields now."""
+        cfg, n, na = self.cfg, self.num_envs, self.robot.num_joints
+        self.domain_rand = cfg.domain_rand.enabled
+        if not self.domain_rand:
+            self.applied_action = self.action
+            return
+        z = lambda *shape, dtype=wp.float32: wp.zeros(shape, dtype=dtype)  # noqa: E731
+        self.dr_params = k_rand.domain_rand_params(cfg.domain_rand, cfg.policy_dt, cfg.observations)
+        self.dr_rng = z(n, dtype=wp.uint32)
+        k_reset.seed_rng((cfg.seed + k_rand.RNG_SALT) % 2**31, self.dr_rng)
+        self.applied_action = z(n, na)
+        self.action_hist = z(n, k_rand.MAX_LATENCY + 1, na)
+        self.kp_scale = wp.ones((n, na), dtype=wp.float32)
+        self.kd_scale = wp.ones((n, na), dtype=wp.float32)
+        self.motor_strength = wp.ones((n, na), dtype=wp.float32)
+        self.latency = z(n, dtype=wp.int32)
+        self.push_timer = z(n, dtype=wp.int32)
+        self.push_left = z(n, dtype=wp.int32)
+        self.push_vec = z(n, dtype=wp.vec3)
+        k_rand.randomize_model(self.dr_params, self.mj_model, self.model, self.dof_adr, self.root_body, self.dr_rng)
 
     def _warm_up_and_reset(self) -> None:
         # One eager pass compiles every kernel (MuJoCo Warp builds some on first call); it must run
@@ -301,7 +344,37 @@ class H1GoalEnv:
         """Launch one policy step on the current buffers (what :meth:`capture` records)."""
         cfg, m, d = self.cfg, self.model, self.data
         k_ctrl.process_actions(self.action_in, cfg.control.action_clip, self.action, self.nonfinite_action_count)
+        if self.domain_rand:
+            k_rand.delay_actions(self.action, self.latency, self.action_hist, self.applied_action)
+            k_rand.pushes(
+                self.dr_params,
+                self.root_body,
+                self.dr_rng,
+                self.push_timer,
+                self.push_left,
+                self.push_vec,
+                d.xfrc_applied,
+            )
         for _ in range(cfg.sim.decimation):
+            if self.domain_rand:
+                k_rand.pd_torques_scaled(
+                    d.qpos,
+                    d.qvel,
+                    self.applied_action,
+                    self.qpos_adr,
+                    self.dof_adr,
+                    self.default_q,
+                    self.kp,
+                    self.kd,
+                    self.torque_limit,
+                    cfg.control.action_scale,
+                    self.kp_scale,
+                    self.kd_scale,
+                    self.motor_strength,
+                    d.ctrl,
+                )
+                mjw.step(m, d)
+                continue
             k_ctrl.pd_torques(
                 d.qpos,
                 d.qvel,
@@ -377,6 +450,9 @@ class H1GoalEnv:
             d.ctrl,
             self.reward_terms,
         )
+        k_rew.smoothness_terms(
+            cfg.rewards, cfg.policy_dt, self.action, self.last_action, self.last_last_action, self.reward_terms
+        )
         k_rew.compute_rewards(
             self.reward_params,
             self.base_lin_vel_h,
@@ -392,8 +468,11 @@ class H1GoalEnv:
             self.episode_sums,
             self.errors,
         )
+        wp.copy(self.last_last_action, self.last_action)
         wp.copy(self.last_action, self.action)
         self._reset_envs(self.reset_buf)
+        if self.domain_rand:
+            k_rand.observation_noise(self.dr_params, self.dr_rng, self.obs_policy)
 
     def _end_effectors(self, ee_vel_out) -> None:
         d = self.data
@@ -436,6 +515,20 @@ class H1GoalEnv:
             self.last_episode_length,
             self.last_episode_sums,
         )
+        k_rand.zero_rows(mask, self.last_last_action)
+        if self.domain_rand:
+            k_rand.resample_episode(
+                self.dr_params,
+                mask,
+                self.dr_rng,
+                self.kp_scale,
+                self.kd_scale,
+                self.motor_strength,
+                self.latency,
+                self.action_hist,
+                self.last_last_action,
+                self.push_left,
+            )
         k_cmd.update_commands(
             self.command_params,
             self.hand_targets,
@@ -634,11 +727,26 @@ class H1GoalEnv:
         "obs_critic",
     )
     """Env buffers that carry over (the observations too: they are what the policy acts on next)."""
+    _ENV_STATE_OPTIONAL = ("last_last_action",)
+    _DR_STATE = (
+        "dr_rng",
+        "action_hist",
+        "kp_scale",
+        "kd_scale",
+        "motor_strength",
+        "latency",
+        "push_timer",
+        "push_left",
+        "push_vec",
+    )
+    """Carried over as well when present in a state (older states lack them: zeros / unchanged)."""
 
     def state_dict(self) -> dict:
         """Copies (NumPy, host) of everything the next step depends on, for an exact resume."""
         out = {f"data.{k}": getattr(self.data, k).numpy().copy() for k in self._DATA_STATE}
         out.update({f"env.{k}": getattr(self, k).numpy().copy() for k in self._ENV_STATE})
+        extra = self._ENV_STATE_OPTIONAL + (self._DR_STATE if self.domain_rand else ())
+        out.update({f"env.{k}": getattr(self, k).numpy().copy() for k in extra})
         out["curriculum_step"] = self.curriculum_step
         return out
 
@@ -655,6 +763,15 @@ class H1GoalEnv:
                 value = np.asarray(state[key])
                 if value.shape != tuple(arr.shape):
                     raise ValueError(f"env state {key}: shape {value.shape}, this env has {tuple(arr.shape)}")
+                arr.assign(value)
+            extra = self._ENV_STATE_OPTIONAL + (self._DR_STATE if self.domain_rand else ())
+            for name in extra:
+                if f"env.{name}" not in state:
+                    continue
+                arr, value = getattr(self, name), np.asarray(state[f"env.{name}"])
+                shape = tuple(arr.shape) + tuple(getattr(arr.dtype, "_shape_", ()))
+                if value.shape != shape:
+                    raise ValueError(f"env state env.{name}: shape {value.shape}, this env has {shape}")
                 arr.assign(value)
         self.curriculum_step = int(state["curriculum_step"])
 
@@ -685,6 +802,15 @@ class H1GoalEnv:
         out["Env/nonfinite_states"] = float(t(self.nonfinite_state_count).sum())
         out["Env/nonfinite_actions"] = float(t(self.nonfinite_action_count).sum())
         out["Curriculum/hand_target_fraction"] = self._hand_fraction_value
+        if self.domain_rand:
+            m = self.model
+            out["DR/friction_mean"] = float(t(m.geom_friction)[:, self.floor_geom, 0].mean())
+            out["DR/robot_mass_mean_kg"] = float(t(m.body_mass).sum(dim=1).mean())
+            out["DR/kp_scale_mean"] = float(t(self.kp_scale).mean())
+            out["DR/motor_strength_mean"] = float(t(self.motor_strength).mean())
+            out["DR/latency_steps_mean"] = float(t(self.latency).float().mean())
+            force = t(self.data.xfrc_applied)[:, self.root_body, :3]
+            out["DR/push_active_fraction"] = float((force.norm(dim=1) > 0).float().mean())
         return out
 
 

@@ -16,6 +16,13 @@ by distance from the default hand positions (:func:`order_by_distance`); a goal 
 the first ``ceil(f * K)`` of them, ``f`` read from a 1-element device array (``hand_fraction``,
 a curriculum the env grows from a start value to 1 without host syncs).
 
+Goal modes (``CommandCfg.pure_yaw_prob`` / ``pure_backward_prob`` / ``default_hands_prob``; all 0
+in the ``paper`` preset, which then makes exactly the draws it always made): after the draws above,
+three more uniforms pick whether a non-standing goal turns on the spot (vx* = vy* = 0, |yaw*| in
+``[min_pure_yaw, yaw bound]``, the sign of the first yaw draw, or the other sign if that side's bound
+is below ``min_pure_yaw``), walks straight backwards (vx* in ``[vx_min, -min_backward]``, vy* = yaw* = 0)
+or keeps the free draw, and whether the hands are the default-pose hands instead of a set row.
+
 Intervals are drawn on the policy clock: a whole number of steps ``k`` uniform among the steps whose
 duration ``k * dt`` lies in ``[interval_min, interval_max]``, so an interval never leaves that range
 (a continuous draw counted down in steps would overshoot by up to one ``dt``).
@@ -68,10 +75,30 @@ class CommandParams:
     """Probability that a new goal has zero velocity and yaw rate."""
     dt: float
     """Policy step [s]."""
+    modes: int
+    """1: draw the goal modes below (three more uniforms per goal); 0: the original draws only."""
+    pure_yaw_prob: float
+    """Probability that a non-standing goal turns on the spot."""
+    pure_backward_prob: float
+    """Probability that a non-standing goal walks straight backwards."""
+    min_pure_yaw: float
+    """Smallest |yaw*| of a pure-yaw goal [rad/s]."""
+    min_backward: float
+    """Slowest backward speed of a pure-backward goal [m/s]."""
+    default_hands_prob: float
+    """Probability that the hand targets are ``default_left`` / ``default_right``."""
+    default_left: wp.vec3
+    """Default-pose left hand, pelvis-relative heading frame [m]."""
+    default_right: wp.vec3
+    """Default-pose right hand [m]."""
 
 
-def command_params(cfg: CommandCfg, policy_dt: float) -> CommandParams:
+def command_params(cfg: CommandCfg, policy_dt: float, default_hands: np.ndarray | None = None) -> CommandParams:
     """A :class:`CommandParams` from the config and the policy step ``policy_dt`` [s].
+
+    Args:
+        default_hands: (left, right) default-pose hands [m], shape (2, 3); needed when
+            ``cfg.default_hands_prob > 0`` (:func:`default_hand_positions`).
 
     Raises ``ValueError`` for a non-positive ``policy_dt``, an empty range, or a probability
     outside [0, 1].
@@ -94,6 +121,27 @@ def command_params(cfg: CommandCfg, policy_dt: float) -> CommandParams:
     p.yaw_min, p.yaw_max = (float(v) for v in cfg.yaw_rate)
     p.standing_prob = float(cfg.standing_prob)
     p.dt = float(policy_dt)
+    probs = {n: float(getattr(cfg, n)) for n in ("pure_yaw_prob", "pure_backward_prob", "default_hands_prob")}
+    for name, v in probs.items():
+        if not 0.0 <= v <= 1.0:
+            raise ValueError(f"{name} must be in [0, 1], got {v}")
+    if probs["pure_yaw_prob"] + probs["pure_backward_prob"] > 1.0:
+        raise ValueError("pure_yaw_prob + pure_backward_prob must be <= 1")
+    if probs["pure_yaw_prob"] > 0 and cfg.min_pure_yaw > max(abs(cfg.yaw_rate[0]), abs(cfg.yaw_rate[1])):
+        raise ValueError(f"min_pure_yaw {cfg.min_pure_yaw} exceeds the yaw_rate range {cfg.yaw_rate}")
+    if probs["pure_backward_prob"] > 0 and not cfg.lin_vel_x[0] <= -cfg.min_backward:
+        raise ValueError(f"pure_backward_prob > 0 needs lin_vel_x[0] <= -min_backward, got {cfg.lin_vel_x[0]}")
+    hands = np.zeros((2, 3)) if default_hands is None else np.asarray(default_hands, np.float64)
+    if hands.shape != (2, 3):
+        raise ValueError(f"default_hands: shape {hands.shape}, expected (2, 3)")
+    if probs["default_hands_prob"] > 0 and default_hands is None:
+        raise ValueError("default_hands_prob > 0 needs default_hands (the default-pose hand positions)")
+    p.modes = int(any(v > 0 for v in probs.values()))
+    p.pure_yaw_prob, p.pure_backward_prob = probs["pure_yaw_prob"], probs["pure_backward_prob"]
+    p.default_hands_prob = probs["default_hands_prob"]
+    p.min_pure_yaw, p.min_backward = float(cfg.min_pure_yaw), float(cfg.min_backward)
+    p.default_left = wp.vec3(*hands[0].tolist())
+    p.default_right = wp.vec3(*hands[1].tolist())
     return p
 
 
@@ -141,14 +189,37 @@ def _update_commands(
     k = wp.randi(s, 0, usable)
     steps = interval_steps(params.interval_min, params.interval_max, params.dt)
     n = wp.randi(s, steps[0], steps[1] + 1)
+    left = hand_targets[k, 0]
+    right = hand_targets[k, 1]
+    if params.modes != 0:
+        u = wp.randf(s)
+        mag = wp.randf(s)
+        h = wp.randf(s)
+        if u < params.pure_yaw_prob:
+            positive = yaw >= 0.0
+            if positive and params.yaw_max < params.min_pure_yaw:
+                positive = False
+            if (not positive) and -params.yaw_min < params.min_pure_yaw:
+                positive = True
+            bound = wp.where(positive, params.yaw_max, -params.yaw_min)
+            yaw = params.min_pure_yaw + mag * (bound - params.min_pure_yaw)
+            if not positive:
+                yaw = -yaw
+            vx = 0.0
+            vy = 0.0
+        elif u < params.pure_yaw_prob + params.pure_backward_prob:
+            vx = params.vx_min + mag * (-params.min_backward - params.vx_min)
+            vy = 0.0
+            yaw = 0.0
+        if h < params.default_hands_prob:
+            left = params.default_left
+            right = params.default_right
     rng_state[i] = s
 
     if stand:
         vx = 0.0
         vy = 0.0
         yaw = 0.0
-    left = hand_targets[k, 0]
-    right = hand_targets[k, 1]
     command[i, 0] = vx
     command[i, 1] = vy
     command[i, 2] = yaw

@@ -31,6 +31,11 @@ writes their columns, before :func:`compute_rewards` adds every column up)::
     torque           -w sum_j tau_j^2      applied joint torques [N m]
     joint_deviation  -w sum_j k_j |q_j - q0_j|           per-joint weights ``k_j`` [rad]
 
+Smoothness terms (``SMOOTH_TERMS``, after the shaping columns, :func:`smoothness_terms`)::
+
+    action_accel     -w |a - 2 a_prev + a_prev2|^2   the action's second difference (a_prev2 = 0
+                                                     and a_prev = 0 right after a reset)
+
 A non-finite term (NaN/Inf input) is replaced by 0, so one broken env never poisons a batch mean.
 """
 
@@ -39,13 +44,13 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from warploco.config import EQ4_TERMS, SHAPING_TERMS, RewardCfg, RewardKind
+from warploco.config import EQ4_TERMS, SHAPING_TERMS, SMOOTH_TERMS, RewardCfg, RewardKind
 from warploco.kernels._validate import check_array as _check
 from warploco.robot import END_EFFECTOR_SITES, NUM_JOINTS
 
 wp.set_module_options({"enable_backward": False})
 
-REWARD_TERMS: tuple[str, ...] = EQ4_TERMS + SHAPING_TERMS
+REWARD_TERMS: tuple[str, ...] = EQ4_TERMS + SHAPING_TERMS + SMOOTH_TERMS
 """Names of the columns of ``terms_out`` / ``episode_sums``."""
 NUM_REWARD_TERMS = len(REWARD_TERMS)
 _NUM_EQ4 = len(EQ4_TERMS)
@@ -481,6 +486,73 @@ def shaping_terms(
             ee_vel_w,
             torque,
         ],
+        outputs=[terms_out],
+        device=dev,
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Smoothness terms (SMOOTH_TERMS), columns after the shaping terms
+
+_SMOOTH0 = wp.constant(_NUM_EQ4 + len(SHAPING_TERMS))
+
+
+@wp.kernel
+def _smoothness_terms(
+    # Model:
+    w_accel: float,
+    dt: float,
+    # Data in:
+    action_in: wp.array2d[float],
+    last_action_in: wp.array2d[float],
+    last_last_action_in: wp.array2d[float],
+    # Data out:
+    terms_out: wp.array2d[float],
+):
+    i = wp.tid()
+    e = wp.float32(0.0)
+    for j in range(action_in.shape[1]):
+        d2 = action_in[i, j] - 2.0 * last_action_in[i, j] + last_last_action_in[i, j]
+        e += d2 * d2
+    terms_out[i, _SMOOTH0] = finite_or_zero(-w_accel * e * dt)
+
+
+def smoothness_terms(
+    cfg: RewardCfg,
+    policy_dt: float,
+    action: wp.array,
+    last_action: wp.array,
+    last_last_action: wp.array,
+    terms_out: wp.array,
+) -> None:
+    """Write the ``SMOOTH_TERMS`` columns of ``terms_out`` (already multiplied by dt). Graph-capturable.
+
+    Run before :func:`compute_rewards` (which adds every column into the reward).
+
+    Args:
+        cfg: the reward config (``action_accel``: weight >= 0, kind l2).
+        policy_dt: policy step [s], > 0.
+        action: this step's processed action. Shape: (N, A) float32.
+        last_action: the previous step's action. Shape: (N, A) float32.
+        last_last_action: the action two steps ago. Shape: (N, A) float32.
+        terms_out: the reward-term table. Shape: (N, K) float32.
+    """
+    if not policy_dt > 0.0:
+        raise ValueError(f"policy_dt must be > 0 s, got {policy_dt}")
+    t = cfg.action_accel
+    if t.kind != RewardKind.L2:
+        raise ValueError("rewards.action_accel.kind must be l2")
+    if not float(t.weight) >= 0.0:
+        raise ValueError(f"rewards.action_accel.weight must be >= 0, got {t.weight}")
+    n = terms_out.shape[0]
+    dev = terms_out.device
+    _check("terms_out", terms_out, wp.float32, (n, NUM_REWARD_TERMS), dev)
+    for name, a in (("action", action), ("last_action", last_action), ("last_last_action", last_last_action)):
+        _check(name, a, wp.float32, (n, _A), dev)
+    wp.launch(
+        _smoothness_terms,
+        dim=n,
+        inputs=[float(t.weight), float(policy_dt), action, last_action, last_last_action],
         outputs=[terms_out],
         device=dev,
     )

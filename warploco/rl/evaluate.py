@@ -499,6 +499,7 @@ def make_eval_env(cfg, num_envs: int, horizon: int, seed: int, device: str, moti
     cfg.seed = int(seed)
     cfg.commands.resample_interval = (1.0e6, 1.0e6)
     cfg.terminations.episode_length_s = horizon * cfg.policy_dt + 1.0
+    cfg.domain_rand.enabled = False  # the gate scores the nominal robot (no pushes, noise, latency)
     return H1GoalEnv(cfg, num_envs=num_envs, device=device, motion_lib=motion_lib)
 
 
