@@ -99,6 +99,10 @@ def test_robust_preset_draws_in_range_and_logs():
     for key in ("DR/friction_mean", "DR/robot_mass_mean_kg", "DR/latency_steps_mean", "Reward/action_accel"):
         assert key in log and np.isfinite(log[key]), key
     assert log["Reward/action_accel"] < 0  # random actions jitter: the second-difference penalty pays
+    live = ~env.reset_buf.numpy()
+    rate = np.linalg.norm(env.last_action.numpy() - env.last_last_action.numpy(), axis=1)[live].mean()
+    np.testing.assert_allclose(log["Metrics/action_rate"], rate, rtol=1e-5)
+    assert rate > 0.5  # 0.3 x N(0, 1) actions over 19 joints: ~0.3 sqrt(2 x 19) = 1.8
     # paper2's hand set: the default-pose pair first (the curriculum's start), then the workspace.
     default = kc.default_hand_positions(env.mj_model)
     np.testing.assert_allclose(env.hand_targets.numpy()[0], default, atol=1e-6)

@@ -197,15 +197,21 @@ def test_pushes_apply_the_force_for_the_stated_duration(cpu):
     n, steps, root, nbody = 32, 400, 1, 4
     duration, interval = 0.3, (1.0, 2.0)
     p = params(push_force=(100.0, 250.0), push_duration_s=duration, push_interval_s=interval)
-    rng_state = seeded(n, 5, cpu)
-    timer, left = (wp.zeros(n, dtype=wp.int32, device=cpu) for _ in range(2))
-    vec = wp.zeros(n, dtype=wp.vec3, device=cpu)
-    xfrc = wp.zeros((n, nbody), dtype=wp.spatial_vector, device=cpu)
-    forces = []
-    for _ in range(steps):
-        kr.pushes(p, root, rng_state, timer, left, vec, xfrc)
-        forces.append(xfrc.numpy().copy())
-    f = np.stack(forces)  # (steps, n, nbody, 6)
+
+    def record(seed):
+        rng_state = seeded(n, seed, cpu)
+        timer, left = (wp.zeros(n, dtype=wp.int32, device=cpu) for _ in range(2))
+        vec = wp.zeros(n, dtype=wp.vec3, device=cpu)
+        xfrc = wp.zeros((n, nbody), dtype=wp.spatial_vector, device=cpu)
+        forces = []
+        for _ in range(steps):
+            kr.pushes(p, root, rng_state, timer, left, vec, xfrc)
+            forces.append(xfrc.numpy().copy())
+        return np.stack(forces)  # (steps, n, nbody, 6)
+
+    f = record(5)
+    np.testing.assert_array_equal(f, record(5))  # reproducible per seed
+    assert not np.array_equal(f, record(6))
     assert np.all(f[:, :, [0, 2, 3]] == 0) and np.all(f[:, :, root, 2:] == 0)  # horizontal force on the root only
     mag = np.linalg.norm(f[:, :, root, :2], axis=-1)
     on = mag > 0
@@ -232,6 +238,9 @@ def test_observation_noise_per_term_within_bounds(cpu, rng):
     obs = wp.array(base, dtype=float, device=cpu)
     kr.observation_noise(p, seeded(n, 2, cpu), obs)
     d = obs.numpy() - base
+    same = wp.array(base, dtype=float, device=cpu)
+    kr.observation_noise(p, seeded(n, 2, cpu), same)
+    np.testing.assert_array_equal(same.numpy(), obs.numpy())  # reproducible per seed
     bounds = [
         (slice(0, 3), 0.2 * obs_cfg.ang_vel_scale),
         (slice(3, 6), 0.05),

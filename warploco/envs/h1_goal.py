@@ -789,6 +789,12 @@ class H1GoalEnv:
         err = t(self.errors).mean(dim=0).tolist()
         out["Metrics/lin_vel_error"], out["Metrics/yaw_rate_error"], out["Metrics/hand_pos_error"] = err
         out["Metrics/motion_prior"] = float(t(self.prior_phi).mean())
+        # |a_t - a_{t-1}| (L2 over the joints, the strict eval's action_rate) of the envs not reset
+        # this step (a reset clears both); during training it includes the exploration noise.
+        live = ~self.reset_t
+        if bool(live.any()):
+            rate = torch.linalg.norm(t(self.last_action) - t(self.last_last_action), dim=1)
+            out["Metrics/action_rate"] = float(rate[live].mean())
         done = self.reset_t
         n_done = int(done.sum())
         if n_done:
