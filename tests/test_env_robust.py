@@ -110,3 +110,14 @@ def test_robust_preset_draws_in_range_and_logs():
     state = env.state_dict()
     assert "env.kp_scale" in state and "env.last_last_action" in state
     env.load_state_dict(state)
+
+
+def test_eval_env_scores_the_nominal_robot():
+    from warploco.rl import evaluate
+
+    cfg = small(presets.env_preset("robust"))
+    cfg.rewards.prior.weight = 0.0
+    cfg.commands.workspace_hand_targets = 16
+    env = evaluate.make_eval_env(cfg, num_envs=2, horizon=10, seed=3, device="cpu")
+    assert not env.domain_rand and env.model.geom_friction.shape[0] == 1  # no per-world fields
+    assert cfg.domain_rand.enabled  # the caller's config is not changed
