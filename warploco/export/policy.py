@@ -259,14 +259,32 @@ def training_hand_goals(env_cfg, motions: str | os.PathLike | None) -> dict[str,
     one (``motions``; ``count`` etc. ``None`` if that file is not here), else the default reachable set
     (:func:`warploco.kernels.commands.default_hand_targets` of ``env_cfg.commands``)."""
     c = env_cfg.commands
+    ws = int(getattr(c, "workspace_hand_targets", 0))
     if motions is not None:
         src = f"motion library {motions} (every frame's hand positions)"
         if not Path(motions).is_file():
             return hand_goal_stats(None, src + "; file not available at export")
         from warploco.imitation.motion_lib import MotionLibrary
 
-        return hand_goal_stats(MotionLibrary.load(Path(motions)).hand_targets(), src)
-    return dict(_default_set_stats(int(c.num_hand_targets), int(c.hand_target_seed), float(c.hand_joint_radius)))
+        hand = MotionLibrary.load(Path(motions)).hand_targets()
+        if ws <= 0:
+            return hand_goal_stats(hand, src)
+    elif ws <= 0:
+        return dict(_default_set_stats(int(c.num_hand_targets), int(c.hand_target_seed), float(c.hand_joint_radius)))
+    else:
+        hand, src = None, ""
+    # the env's set with the workspace on (H1GoalEnv._build_buffers): default-pose pair + workspace (+ library)
+    from warploco.kernels import commands
+
+    rows = [commands.default_hand_positions()[None]]
+    rows.append(commands.default_hand_targets(ws, int(c.hand_target_seed), joint_radius=float(c.hand_joint_radius)))
+    if hand is not None:
+        rows.append(hand)
+    src = (
+        f"default-pose hands + {ws} workspace targets (kernels.commands.default_hand_targets: seed="
+        f"{c.hand_target_seed}, joint_radius={c.hand_joint_radius} rad)" + (f" + {src}" if src else "")
+    )
+    return hand_goal_stats(np.concatenate([np.asarray(r, np.float64).reshape(-1, 2, 3) for r in rows]), src)
 
 
 @functools.lru_cache(maxsize=8)
