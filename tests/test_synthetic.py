@@ -12,7 +12,7 @@ import pytest
 from warploco import rotations as rot
 from warploco.imitation import synthetic
 from warploco.imitation.amass import load_clip
-from warploco.imitation.quality import source_foot_skate
+from warploco.imitation.quality import STANCE_HEIGHT, STANCE_SPEED, source_foot_skate, source_stance
 from warploco.imitation.smpl import JOINT_INDEX as J
 from warploco.imitation.smpl import motion_from_clip
 from warploco.imitation.synthetic import CLIP_SPECS, generate_clips
@@ -121,7 +121,10 @@ def test_feet_grounded_planted_and_skate_free(motions, name):
     on = (ball[1:, :, 2] < 1e-9) & (ball[:-1, :, 2] < 1e-9)
     slide = np.linalg.norm(ball[1:, :, :2] - ball[:-1, :, :2], axis=-1)[on]
     assert on.sum() > 0.4 * on.size and slide.max() < 1e-9
-    skate = source_foot_skate(m50)
+    # the metric without the quality report's contact hysteresis (that one also counts the lift-off and
+    # touch-down frames below 4.5 cm / 0.35 m/s as stance): this test is about planted feet
+    strict = source_stance(m50, hold_height=STANCE_HEIGHT, hold_speed=STANCE_SPEED)
+    skate = source_foot_skate(m50, strict)
     log.info(
         "%s: source foot skate %.2f cm/s (50 Hz), %.2f cm/s (120 Hz)", name, 100 * skate, 100 * source_foot_skate(m120)
     )
