@@ -112,12 +112,19 @@ def test_tiny_chain_eval_record(tiny_run, tmp_path, capsys):
         (["--record", "r.txt"], "npz"),
         (["--record", "r.npz", "--record-envs", "20"], "record-envs"),
         (["--engine", "bullet"], "engine"),
+        (["--out", "."], "is a folder"),
+        (["--out", "r.json"], ".csv"),
+        (["--out", "assets/h1_usd/e.csv"], "committed assets"),
     ],
 )
 def test_eval_bad_arguments(tiny_run, tmp_path, caplog, extra, msg):
     from warploco.cli import main
 
-    extra = [str(tmp_path / x) if x.startswith("r.") else x for x in extra]
+    extra = [str(tmp_path / x) if x.startswith("r.") or x == "." else x for x in extra]
+    if "assets/h1_usd/e.csv" in extra:
+        from warploco import assets
+
+        extra[extra.index("assets/h1_usd/e.csv")] = str(assets.ASSET_DIR / "e.csv")
     with pytest.raises(SystemExit) as exc:
         main(["eval", "--checkpoint", str(tiny_run), "--num-envs", "4", "--device", "cpu", *extra])
     assert exc.value.code == 2

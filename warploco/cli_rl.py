@@ -209,8 +209,13 @@ def eval(  # noqa: A001 (the subcommand's name)
         raise ValueError(f"--record {record}: a rollout is an .npz file")
     if record is not None and record_envs > num_envs:
         raise ValueError(f"--record-envs {record_envs}: more than --num-envs {num_envs}")
+    from warploco.rl.resources import check_output_file
+
     src = Path(checkpoint if checkpoint is not None else policy)
     out = Path(out) if out is not None else src.with_name(f"eval_{engine}.csv")
+    check_output_file(out, suffixes=(".csv",))  # before the work: a folder, the committed assets, unwritable
+    if record is not None:
+        check_output_file(record, what="--record", suffixes=(".npz",))
     r = _eval.evaluate(
         checkpoint,
         policy_file=policy,
