@@ -211,7 +211,17 @@ def _pretrain(lib_path: Path, out: Path, cfg: DemoCfg, *, device: str, seed: int
 
     pcfg = _pre.PretrainCfg(epochs=cfg.pretrain_epochs, seed=seed)
     dcfg = _dagger.DaggerCfg(rounds=cfg.dagger_rounds, num_envs=cfg.dagger_envs, epochs=5, horizon_s=1.0, seed=seed)
-    res, _ = _dagger.run(lib_path, out, pcfg, dcfg, preset="tiny", device=device, progress=False)
+    import logging
+
+    quiet = [logging.getLogger(n) for n in ("warploco.imitation.pretrain", "warploco.imitation.dagger")]
+    levels = [lg.level for lg in quiet]
+    for lg in quiet:  # one stage line, not a line per epoch
+        lg.setLevel(logging.WARNING)
+    try:
+        res, _ = _dagger.run(lib_path, out, pcfg, dcfg, preset="tiny", device=device, progress=False)
+    finally:
+        for lg, lv in zip(quiet, levels, strict=True):
+            lg.setLevel(lv)
     ref = [h for h in res.log.history if h["stage"] == "reference"]  # eq. 1 on the reference pairs (epoch 0 on)
     first, last = ref[0]["train"]["total"], ref[-1]["train"]["total"]
     held = ref[-1].get("heldout", {}).get("total")

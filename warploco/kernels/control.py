@@ -66,6 +66,15 @@ def process_actions(action_in: wp.array, clip: float, action_out: wp.array, nonf
     )
 
 
+@wp.func
+def pd_torque(kp: float, kd: float, target: float, q: float, qd: float, limit: float) -> float:
+    """``kp (target - q) - kd qd`` [N m], 0 when not finite, clamped to ``[-limit, limit]``."""
+    tau = kp * (target - q) - kd * qd
+    if not wp.isfinite(tau):
+        tau = 0.0
+    return wp.clamp(tau, -limit, limit)
+
+
 @wp.kernel
 def _pd_torques(
     # Model:
@@ -87,11 +96,7 @@ def _pd_torques(
     q = qpos_in[worldid, qpos_adr[actid]]
     qd = qvel_in[worldid, dof_adr[actid]]
     target = default_q[actid] + action_scale * action_in[worldid, actid]
-    tau = kp[actid] * (target - q) - kd[actid] * qd
-    if not wp.isfinite(tau):
-        tau = 0.0
-    lim = torque_limit[actid]
-    ctrl_out[worldid, actid] = wp.clamp(tau, -lim, lim)
+    ctrl_out[worldid, actid] = pd_torque(kp[actid], kd[actid], target, q, qd, torque_limit[actid])
 
 
 def pd_torques(

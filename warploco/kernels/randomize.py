@@ -40,6 +40,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import warp as wp
 
+from warploco.kernels import control as k_ctrl
 from warploco.kernels._validate import check_array as _check
 
 if TYPE_CHECKING:
@@ -381,13 +382,10 @@ def _pd_torques_scaled(
     q = qpos_in[worldid, qpos_adr[actid]]
     qd = qvel_in[worldid, dof_adr[actid]]
     target = default_q[actid] + action_scale * action_in[worldid, actid]
-    k_p = kp[actid] * kp_scale[worldid, actid]
-    k_d = kd[actid] * kd_scale[worldid, actid]
-    tau = (k_p * (target - q) - k_d * qd) * strength[worldid, actid]
-    if not wp.isfinite(tau):
-        tau = 0.0
-    lim = torque_limit[actid]
-    ctrl_out[worldid, actid] = wp.clamp(tau, -lim, lim)
+    s = strength[worldid, actid]  # motor strength scales both gains (exact at 1: the nominal torque)
+    k_p = kp[actid] * kp_scale[worldid, actid] * s
+    k_d = kd[actid] * kd_scale[worldid, actid] * s
+    ctrl_out[worldid, actid] = k_ctrl.pd_torque(k_p, k_d, target, q, qd, torque_limit[actid])
 
 
 def pd_torques_scaled(
