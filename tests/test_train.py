@@ -76,9 +76,11 @@ def test_checkpoint_round_trip(tmp_path):
 
 def test_resumed_run_equals_uninterrupted_run_bitwise(tmp_path):
     full = tr.train(_tiny(4), run_dir=tmp_path / "full", device="cpu", seed=3)
-    part = tr.train(_tiny(2), run_dir=tmp_path / "split", device="cpu", seed=3)
-    assert part.iterations == 2
-    rest = tr.train(_tiny(4), run_dir=tmp_path / "split", resume=True, device="cpu", seed=3)
+    part = tr.train(_tiny(1), run_dir=tmp_path / "split", device="cpu", seed=3)
+    assert part.iterations == 1
+    for n in (2, 3, 4):  # stopped three times, resumed three times (the budget extended each time)
+        rest = tr.train(_tiny(n), run_dir=tmp_path / "split", resume=True, device="cpu", seed=3)
+        assert rest.iterations == n
     assert full.iterations == rest.iterations == 4
     a, b = ck.load_checkpoint(full.checkpoint), ck.load_checkpoint(rest.checkpoint)
     for part_name in ("actor_state_dict", "critic_state_dict"):
