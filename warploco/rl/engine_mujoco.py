@@ -52,6 +52,8 @@ import numpy as np
 from warploco import robot as robot_mod
 from warploco.export.deployed import DeployedPolicy, observation
 from warploco.export.policy import PolicySpec
+from warploco.imitation.motion_lib import heading
+from warploco.rotations import quat_conj, quat_rotate
 
 log = logging.getLogger(__name__)
 
@@ -207,26 +209,9 @@ class Perturbation:
 # State quantities (NumPy twins of the env's kernels), batched over envs
 
 
-def _rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Rotate v (..., 3) by unit (w, x, y, z) quaternions q (..., 4) (kernels/math.py rotate)."""
-    u = q[..., 1:]
-    t = 2.0 * np.cross(u, v)
-    return v + q[..., :1] * t + np.cross(u, t)
-
-
-def _rotate_inv(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    return _rotate(q * np.array([1.0, -1.0, -1.0, -1.0]), v)
-
-
-def _yaw(q: np.ndarray) -> np.ndarray:
-    fx = 1.0 - 2.0 * (q[..., 2] ** 2 + q[..., 3] ** 2)
-    fy = 2.0 * (q[..., 1] * q[..., 2] + q[..., 0] * q[..., 3])
-    return np.arctan2(fy, fx)
-
-
 def _to_heading(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """World vectors v (E, K, 3) in the heading frame of q (E, 4)."""
-    y = _yaw(q)[:, None]
+    y = heading(q)[:, None]
     c, s = np.cos(y), np.sin(y)
     return np.stack([c * v[..., 0] + s * v[..., 1], -s * v[..., 0] + c * v[..., 1], v[..., 2]], axis=-1)
 
@@ -243,9 +228,9 @@ class _Ids:
     dadr: np.ndarray
     hand_sites: np.ndarray
     foot_sites: np.ndarray
+    ee_sites: np.ndarray
     foot_site_body: np.ndarray
     root_body: int
-    pelvis: int
     floor: int
     geom_foot: np.ndarray
 
@@ -256,15 +241,16 @@ class _Ids:
         jids = [m.joint(n).id for n in robot_mod.JOINT_NAMES]
         if [int(m.actuator_trnid[a, 0]) for a in range(m.nu)] != jids:
             raise ValueError("model: actuators must follow the robot's joint order")
+        hand_sites = np.array([m.site(s).id for s in robot_mod.HAND_SITES])
         foot_sites = np.array([m.site(s).id for s in robot_mod.FOOT_SITES])
         return cls(
             qadr=np.asarray(m.jnt_qposadr[jids]),
             dadr=np.asarray(m.jnt_dofadr[jids]),
-            hand_sites=np.array([m.site(s).id for s in robot_mod.HAND_SITES]),
+            hand_sites=hand_sites,
             foot_sites=foot_sites,
+            ee_sites=np.concatenate([hand_sites, foot_sites]),
             foot_site_body=np.asarray(m.site_bodyid[foot_sites]),
             root_body=int(m.body(robot_mod.ROOT_BODY).id),
-            pelvis=int(m.body(robot_mod.ROOT_BODY).id),
             floor=int(m.geom(robot_mod.FLOOR_GEOM).id),
             geom_foot=foot_geom_map(m, robot_mod.FOOT_BODIES),
         )
@@ -284,9 +270,8 @@ def state_quantities(
     qvel = np.stack([d.qvel for d in datas])
     q = _unit_quat(qpos)
     lin_h = _to_heading(q, qvel[:, None, 0:3])[:, 0]
-    yaw_rate = _rotate(q, qvel[:, 3:6])[:, 2]
-    sites = np.concatenate([ids.hand_sites, ids.foot_sites])
-    p = np.stack([d.site_xpos[sites] for d in datas])  # (E, 4, 3)
+    yaw_rate = quat_rotate(q, qvel[:, 3:6])[:, 2]
+    p = np.stack([d.site_xpos[ids.ee_sites] for d in datas])  # (E, 4, 3)
     ee_h = _to_heading(q, p - qpos[:, None, 0:3])
     cvel = np.stack([d.cvel[ids.foot_site_body] for d in datas])  # (E, 2, 6): angular; linear
     com = np.stack([d.subtree_com[ids.root_body] for d in datas])  # (E, 3)
@@ -454,7 +439,7 @@ def rollout(
         quat = _unit_quat(qpos)
         raw = {
             "base_ang_vel": qvel[:, 3:6].copy(),
-            "projected_gravity": _rotate_inv(quat, np.broadcast_to([0.0, 0.0, -1.0], (idx.size, 3))),
+            "projected_gravity": quat_rotate(quat_conj(quat), np.broadcast_to([0.0, 0.0, -1.0], (idx.size, 3))),
             "joint_pos": qpos[:, ids.qadr],
             "joint_vel": qvel[:, ids.dadr],
         }
@@ -473,13 +458,12 @@ def rollout(
             applied = a
         target = q0 + scale * applied
         push = push_on and perturb.push_start_s <= t * dt_policy + 1e-9 < perturb.push_start_s + perturb.push_duration_s
+        if push:
+            push_dir = perturb.push_force * np.array([[-math.sin(y), math.cos(y), 0.0] for y in heading(quat)])
         for j, e in enumerate(idx):
             d = datas[e]
             if push_on:
-                d.xfrc_applied[ids.pelvis, :3] = 0.0
-                if push:
-                    y = _yaw(quat[j])
-                    d.xfrc_applied[ids.pelvis, :3] = perturb.push_force * np.array([-math.sin(y), math.cos(y), 0.0])
+                d.xfrc_applied[ids.root_body, :3] = push_dir[j] if push else 0.0
             tgt, qp, qv, ctrl = target[j], d.qpos, d.qvel, d.ctrl
             for _ in range(spec.decimation):
                 tau = kp * (tgt - qp[qadr]) - kd * qv[dadr]
