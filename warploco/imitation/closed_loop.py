@@ -33,7 +33,14 @@ import torch
 from warploco import robot
 from warploco.config import EnvCfg
 from warploco.imitation import pretrain as P
-from warploco.imitation.dagger import Policy, ReferenceRollout, RolloutResult, actor_policy, tilt_angle_sq_torch
+from warploco.imitation.dagger import (
+    Policy,
+    ReferenceRollout,
+    RolloutResult,
+    actor_policy,
+    hold_step_errors,
+    tilt_angle_sq_torch,
+)
 from warploco.imitation.motion_lib import MotionLibrary
 
 log = logging.getLogger(__name__)
@@ -188,14 +195,7 @@ class MjReferenceRollout:
                 (self._ee() - self.ee_ref[nxt]).norm(dim=-1).mean(1),
                 tilt_angle_sq_torch(qp[:, 3:7], self.root_quat_ref[nxt]).sqrt(),
             ])  # fmt: skip
-            err = torch.nan_to_num(err, nan=float("inf"))
-            held = torch.where(alive[None], err, held)
-            in_h = k < horizon
-            jerr[k] = torch.where(in_h, held[0], jerr[k])
-            eerr[k] = torch.where(in_h, held[1], eerr[k])
-            rerr[k] = torch.where(in_h, held[2], rerr[k])
-            ep = torch.where(fell_now, torch.full_like(ep, k + 1), ep)
-            alive = alive & ~fell_now
+            held, ep, alive = hold_step_errors(err, k, horizon, alive, fell_now, held, ep, (jerr, eerr, rerr))
             bad = ~np.isfinite(self.qpos).all(1) | ~np.isfinite(self.qvel).all(1)
             if bad.any():  # a blown-up env (fallen, counted) restarts at its start frame so the batch goes on
                 qp0, qv0 = self.lib.qpos_qvel(self._start[bad])

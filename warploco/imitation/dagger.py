@@ -105,6 +105,28 @@ def tilt_angle_sq_torch(qa: torch.Tensor, qb: torch.Tensor) -> torch.Tensor:
     return angle.square()
 
 
+def hold_step_errors(
+    err: torch.Tensor,
+    k: int,
+    horizon: torch.Tensor,
+    alive: torch.Tensor,
+    fell_now: torch.Tensor,
+    held: torch.Tensor,
+    ep: torch.Tensor,
+    out: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Record step ``k``'s errors ``err`` (3, N) into ``out`` (joint, ee, root; each (K, N)) the way
+    :class:`RolloutResult` says: an env alive before this step takes this step's state, a fallen one keeps
+    its held errors, nothing past its horizon. Returns the new ``held``, ``ep`` (episode steps) and ``alive``."""
+    err = torch.nan_to_num(err, nan=float("inf"))
+    held = torch.where(alive[None], err, held)
+    in_h = k < horizon
+    for o, h in zip(out, held, strict=True):
+        o[k] = torch.where(in_h, h, o[k])
+    ep = torch.where(fell_now, torch.full_like(ep, k + 1), ep)
+    return held, ep, alive & ~fell_now
+
+
 # --------------------------------------------------------------------------------------------
 # Rollouts from reference states
 
@@ -289,14 +311,7 @@ class ReferenceRollout:
                 (wp.to_torch(env.ee_pos_h) - self.ee_ref[nxt]).norm(dim=-1).mean(dim=1),
                 tilt_angle_sq_torch(env.qpos[:, 3:7], self.root_quat_ref[nxt]).sqrt(),
             ])  # fmt: skip
-            err = torch.nan_to_num(err, nan=float("inf"))
-            held = torch.where(alive[None], err, held)  # alive before this step: take this step's state
-            in_h = k < horizon
-            jerr[k] = torch.where(in_h, held[0], jerr[k])
-            eerr[k] = torch.where(in_h, held[1], eerr[k])
-            rerr[k] = torch.where(in_h, held[2], rerr[k])
-            ep = torch.where(fell_now, torch.full_like(ep, k + 1), ep)
-            alive = alive & ~fell_now
+            held, ep, alive = hold_step_errors(err, k, horizon, alive, fell_now, held, ep, (jerr, eerr, rerr))
             self._set_goals()
         visited = None
         if record:
