@@ -40,8 +40,8 @@ import os
 
 import torch
 
-from warploco import actor as P
 from warploco import robot
+from warploco.actor import load_actor_checkpoint
 from warploco.config import to_dict
 from warploco.kernels import observations as k_obs
 
@@ -107,7 +107,7 @@ def apply_pretrained_actor(runner, path: str | os.PathLike, *, init_std: float, 
     """
     if not init_std > 0:
         raise ValueError(f"init_std must be > 0, got {init_std}")
-    ckpt = P.load_actor_checkpoint(path)
+    ckpt = load_actor_checkpoint(path)
     check_compatible(ckpt, runner, source=path)
     actor = runner.alg.get_policy()
     dev = next(actor.parameters()).device
