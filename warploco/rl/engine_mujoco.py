@@ -209,7 +209,7 @@ class Perturbation:
 # State quantities (NumPy twins of the env's kernels), batched over envs
 
 
-def _to_heading(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+def heading_frame(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """World vectors v (E, K, 3) in the heading frame of q (E, 4)."""
     y = heading(q)[:, None]
     c, s = np.cos(y), np.sin(y)
@@ -256,6 +256,18 @@ class _Ids:
         )
 
 
+def foot_floor_contact(d: mujoco.MjData, floor: int, geom_foot: np.ndarray, max_dist: float, out: np.ndarray) -> None:
+    """Set ``out[k]`` (a (2,) bool row) for each foot ``k`` that has a floor contact closer than ``max_dist``
+    in ``d``'s contact list (``geom_foot``: geom -> foot index or -1, ``kernels.contacts.foot_geom_map``)."""
+    if not d.ncon:
+        return
+    g = d.contact.geom[: d.ncon]
+    near = d.contact.dist[: d.ncon] < max_dist
+    other = np.where(g[:, 0] == floor, g[:, 1], np.where(g[:, 1] == floor, g[:, 0], -1))
+    foot = np.where(other >= 0, geom_foot[np.maximum(other, 0)], -1)
+    out[foot[(foot >= 0) & near]] = True
+
+
 def state_quantities(
     m: mujoco.MjModel, datas: list[mujoco.MjData], *, contact_max_dist: float = 0.0, ids: _Ids | None = None
 ) -> dict:
@@ -269,22 +281,16 @@ def state_quantities(
     qpos = np.stack([d.qpos for d in datas])
     qvel = np.stack([d.qvel for d in datas])
     q = _unit_quat(qpos)
-    lin_h = _to_heading(q, qvel[:, None, 0:3])[:, 0]
+    lin_h = heading_frame(q, qvel[:, None, 0:3])[:, 0]
     yaw_rate = quat_rotate(q, qvel[:, 3:6])[:, 2]
     p = np.stack([d.site_xpos[ids.ee_sites] for d in datas])  # (E, 4, 3)
-    ee_h = _to_heading(q, p - qpos[:, None, 0:3])
+    ee_h = heading_frame(q, p - qpos[:, None, 0:3])
     cvel = np.stack([d.cvel[ids.foot_site_body] for d in datas])  # (E, 2, 6): angular; linear
     com = np.stack([d.subtree_com[ids.root_body] for d in datas])  # (E, 3)
     foot_vel = cvel[..., 3:] + np.cross(cvel[..., :3], p[:, 2:4] - com[:, None])
     contact = np.zeros((len(datas), 2), bool)
     for e, d in enumerate(datas):
-        if not d.ncon:
-            continue
-        g = d.contact.geom[: d.ncon]
-        near = d.contact.dist[: d.ncon] < contact_max_dist
-        other = np.where(g[:, 0] == ids.floor, g[:, 1], np.where(g[:, 1] == ids.floor, g[:, 0], -1))
-        foot = np.where(other >= 0, ids.geom_foot[np.maximum(other, 0)], -1)
-        contact[e, foot[(foot >= 0) & near]] = True
+        foot_floor_contact(d, ids.floor, ids.geom_foot, contact_max_dist, contact[e])
     speed = np.linalg.norm(foot_vel[..., :2], axis=-1)
     n = contact.sum(1)
     with np.errstate(invalid="ignore", divide="ignore"):

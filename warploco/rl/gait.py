@@ -330,6 +330,7 @@ def _sites_and_contacts(model, qpos: np.ndarray, contact_max_dist: float) -> tup
 
     from warploco import robot as robot_mod
     from warploco.kernels.contacts import foot_geom_map
+    from warploco.rl.engine_mujoco import foot_floor_contact
 
     sites = [model.site(s).id for s in (*robot_mod.HAND_SITES, *robot_mod.FOOT_SITES)]
     floor = model.geom(robot_mod.FLOOR_GEOM).id
@@ -341,11 +342,7 @@ def _sites_and_contacts(model, qpos: np.ndarray, contact_max_dist: float) -> tup
         d.qpos[:] = q
         mujoco.mj_fwdPosition(model, d)
         pos[i] = d.site_xpos[sites]
-        g = d.contact.geom[: d.ncon]
-        near = d.contact.dist[: d.ncon] < contact_max_dist
-        other = np.where(g[:, 0] == floor, g[:, 1], np.where(g[:, 1] == floor, g[:, 0], -1))
-        foot = np.where(other >= 0, geom_foot[np.maximum(other, 0)], -1)
-        contact[i, foot[(foot >= 0) & near]] = True
+        foot_floor_contact(d, floor, geom_foot, contact_max_dist, contact[i])
     return pos, contact
 
 
@@ -361,6 +358,7 @@ def series_from_rollout(
     ``contact_max_dist`` [m], collision detection of the stored positions).
     """
     from warploco.export.rollout import default_model
+    from warploco.rl.engine_mujoco import heading_frame
 
     if contacts not in ("kinematic", "mujoco"):
         raise GaitError(f"contacts must be 'kinematic' or 'mujoco', got {contacts!r}")
@@ -376,9 +374,7 @@ def series_from_rollout(
             qpos = rollout.qpos[a:b, e]
             sites, contact = _sites_and_contacts(model, qpos, contact_max_dist)
             rel = sites - qpos[:, None, 0:3]
-            yaw = heading(qpos[:, 3:7] / np.linalg.norm(qpos[:, 3:7], axis=-1, keepdims=True))
-            c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
-            ee_h = np.stack([c * rel[..., 0] + s * rel[..., 1], -s * rel[..., 0] + c * rel[..., 1], rel[..., 2]], -1)
+            ee_h = heading_frame(qpos[:, 3:7] / np.linalg.norm(qpos[:, 3:7], axis=-1, keepdims=True), rel)
             out.append(
                 GaitSeries(
                     label=f"{name} env {int(rollout.env_ids[e])} episode {k}",
