@@ -373,21 +373,20 @@ class H1GoalEnv:
                     self.motor_strength,
                     d.ctrl,
                 )
-                mjw.step(m, d)
-                continue
-            k_ctrl.pd_torques(
-                d.qpos,
-                d.qvel,
-                self.action,
-                self.qpos_adr,
-                self.dof_adr,
-                self.default_q,
-                self.kp,
-                self.kd,
-                self.torque_limit,
-                cfg.control.action_scale,
-                d.ctrl,
-            )
+            else:
+                k_ctrl.pd_torques(
+                    d.qpos,
+                    d.qvel,
+                    self.action,
+                    self.qpos_adr,
+                    self.dof_adr,
+                    self.default_q,
+                    self.kp,
+                    self.kd,
+                    self.torque_limit,
+                    cfg.control.action_scale,
+                    d.ctrl,
+                )
             mjw.step(m, d)
         k_term.sanitize_state(d.qpos, d.qvel, self.default_qpos, self.nonfinite, self.nonfinite_state_count)
         if cfg.sim.refresh_kinematics:
@@ -515,8 +514,9 @@ class H1GoalEnv:
             self.last_episode_length,
             self.last_episode_sums,
         )
-        k_rand.zero_rows(mask, self.last_last_action)
-        if self.domain_rand:
+        if not self.domain_rand:
+            k_rand.zero_rows(mask, self.last_last_action)
+        else:  # also clears last_last_action
             k_rand.resample_episode(
                 self.dr_params,
                 mask,
