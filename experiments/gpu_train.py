@@ -14,7 +14,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import shutil
 import time
@@ -150,7 +149,9 @@ def main() -> None:
     )
     summary["eval"] = {"strict_gate": e.gate.summary(), "walks_on_command_warp": e.walks_on_command, "seed": e.seed}
     summary["job_wall_s"] = time.perf_counter() - t0
-    (a.out / "summary.json").write_text(json.dumps(_strict(summary), indent=2, default=float, allow_nan=False))
+    from warploco.export.policy import strict_json
+
+    (a.out / "summary.json").write_text(strict_json(summary))
     print(f"\n=== {card}: {a.preset} seed {a.seed} ===")
     if "bench_env_steps_per_s" in summary:
         print(
@@ -167,19 +168,6 @@ def main() -> None:
     if periodic is not None:
         print(f"steps to gate: {summary['periodic_eval']['steps_to_gate']}")
     print(f"{e.gate.summary()} (warp engine, eval seed {e.seed})   job {summary['job_wall_s']:.0f} s")
-
-
-def _strict(x):
-    """NaN / inf -> None, recursively (strict JSON)."""
-    import math
-
-    if isinstance(x, dict):
-        return {k: _strict(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_strict(v) for v in x]
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
 
 
 if __name__ == "__main__":

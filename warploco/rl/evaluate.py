@@ -30,7 +30,6 @@ are marked in the result (``outside_training``).
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -247,10 +246,6 @@ class EvalResult:
         return {k: str(v) if isinstance(v, Path) else v for k, v in d.items()}
 
 
-def result_dict(r: EvalResult) -> dict:
-    return r.to_dict()
-
-
 def write_table_csv(table: list[dict], path: Path) -> Path:
     """The table as CSV (atomic); empty cells where a metric does not apply."""
     import csv
@@ -271,13 +266,14 @@ def write_table_csv(table: list[dict], path: Path) -> Path:
 def write_result_json(r: EvalResult, path: Path) -> Path:
     """The whole result as strict JSON (no NaN), atomic."""
     from warploco.atomic import write_text_atomic
+    from warploco.export.policy import strict_json
 
     path = Path(path)
-    write_text_atomic(path, json.dumps(r.to_dict(), indent=2, allow_nan=False) + "\n")
+    write_text_atomic(path, strict_json(r.to_dict()))
     return path
 
 
-def _warp_trace(env, act, schedule: Schedule, record=None, record_envs: int = 4) -> tuple[Trace, dict | None]:
+def warp_trace(env, act, schedule: Schedule, record=None, record_envs: int = 4) -> tuple[Trace, dict | None]:
     """Run a schedule in the MuJoCo Warp env with ``act`` (obs dict of torch tensors -> actions)."""
     import torch
 
@@ -365,13 +361,21 @@ def _load_policy(checkpoint: Path | None, policy_file: Path | None) -> _Loaded:
             return DeployedPolicy.from_checkpoint(checkpoint)
 
         hands = (ckpt.meta.get("train_goals") or {}).get("hand_goals")
-        return _Loaded(str(checkpoint), cfg, int(cfg.seed), lambda dev: build_actor(ckpt, device=dev), deployed, hands)
+        return _Loaded(
+            str(checkpoint),
+            cfg,
+            int(cfg.seed),
+            lambda dev: build_actor(ckpt, device=dev),
+            deployed,
+            hands,
+            (checkpoint, None),
+        )
     from warploco.export.deployed import DeployedPolicy
 
     pol = DeployedPolicy.from_onnx(policy_file)
     cfg = pol.env_cfg()
     hands = (pol.spec.training or {}).get("hand_goals")
-    return _Loaded(str(policy_file), cfg, pol.train_seed, lambda dev: pol.torch_callable(dev), lambda: pol, hands)
+    return _Loaded(str(policy_file), cfg, pol.train_seed, pol.torch_callable, lambda: pol, hands, (None, policy_file))
 
 
 def evaluate(
@@ -419,7 +423,6 @@ def evaluate(
         raise ValueError(f"--num-envs must be >= 1, got {num_envs}")
     loaded = _load_policy(checkpoint, policy_file)
     cfg, train_seed, where = loaded.env_cfg, loaded.train_seed, loaded.label
-    loaded.source = (checkpoint, policy_file)
     if seed is None:
         seed = eval_seed_for(train_seed if train_seed is not None else 0)
     check_eval_seed(seed, train_seed, where)
@@ -525,7 +528,7 @@ def _run_warp(loaded: _Loaded, cfg, schedule, seed, device, motions, record, rec
     env = make_eval_env(cfg, E, T, seed, device, lib)
     if policy is None:
         policy = loaded.torch_actor(str(env.torch_device))
-    return _warp_trace(env, actor_callable(policy, E), schedule, record, record_envs)
+    return warp_trace(env, actor_callable(policy, E), schedule, record, record_envs)
 
 
 def _mujoco_shard(source: tuple, command: np.ndarray, dt: float, seed: int, env_offset: int) -> dict:

@@ -258,12 +258,17 @@ def compute_table(trace: Trace, gate: GateCfg = GATE) -> list[dict]:
     return rows
 
 
+def _segment_key(seg: np.ndarray, t_idx: np.ndarray, e_idx: np.ndarray) -> np.ndarray:
+    """One integer per (env, segment) of the steps ``(t_idx, e_idx)``."""
+    return e_idx.astype(np.int64) * (int(seg.max()) + 1) + seg[t_idx, e_idx]
+
+
 def _segment_drift(vel: np.ndarray, seg: np.ndarray, ss: np.ndarray) -> tuple[float | None, float | None]:
     """Mean over segments of the norm of each segment's steady-state mean (vx, vy), and of |mean yaw|."""
     t_idx, e_idx = np.nonzero(ss)
     if len(t_idx) == 0:
         return None, None
-    key = e_idx.astype(np.int64) * (int(seg.max()) + 1) + seg[t_idx, e_idx]
+    key = _segment_key(seg, t_idx, e_idx)
     uniq, inv = np.unique(key, return_inverse=True)
     n = np.bincount(inv).astype(np.float64)
     v = vel[t_idx, e_idx]
@@ -284,7 +289,7 @@ def _response(x, target, seg, in_k, alive, since, dt, gate: GateCfg) -> tuple[fl
     full = since >= w - 1  # a whole 0.1 s window inside the segment (one lucky step is no response)
     ok = (np.sign(target) * trailing >= gate.response_frac * abs(target)) & in_k & alive & full
     t_idx, e_idx = np.nonzero(in_k)
-    key = e_idx.astype(np.int64) * (int(seg.max()) + 1) + seg[t_idx, e_idx]
+    key = _segment_key(seg, t_idx, e_idx)
     uniq, inv = np.unique(key, return_inverse=True)
     n_seg = len(uniq)
     length = np.bincount(inv, minlength=n_seg)
@@ -298,7 +303,7 @@ def _response(x, target, seg, in_k, alive, since, dt, gate: GateCfg) -> tuple[fl
     np.minimum.at(hit_since, inv[h], since[t_idx[h], e_idx[h]])
     reached = hit_since < np.iinfo(np.int64).max
     # segments cut by the horizon are left out (their length is not the goal's)
-    last_key = np.arange(E, dtype=np.int64) * (int(seg.max()) + 1) + seg[T - 1]
+    last_key = _segment_key(seg, np.full(E, T - 1), np.arange(E))
     started_alive &= ~np.isin(uniq, last_key)
     times = np.where(reached, (hit_since - first_since + 1) * dt, length * dt)[started_alive]
     if times.size == 0:

@@ -87,6 +87,9 @@ class PeriodicEval:
         self.rows: list[dict] = []
         self._env = None
         self._schedule = None
+        self._actor = None
+        self.table: list[dict] | None = None
+        """The newest evaluation's table."""
         self._next = self.every
         self.eval_s = 0.0
         """Seconds spent evaluating so far."""
@@ -108,8 +111,6 @@ class PeriodicEval:
 
     def evaluate(self, policy, *, updates: int, env_steps: int, wall_s: float) -> dict:
         """Evaluate a copy of ``policy`` now; append and return the row."""
-        import torch
-
         from warploco.rl import evaluate as ev
         from warploco.rl import gate as g
 
@@ -120,16 +121,12 @@ class PeriodicEval:
             self._env = ev.make_eval_env(self.env_cfg, self.num_envs, horizon, self.seed, self.device, self.motion_lib)
             targets = ev.reach_targets(self.num_reach_targets, self.seed)
             self._schedule = ev.build_schedule(self.num_envs, horizon, dt, self.seed, targets)
-        from warploco.rl.checkpoint import make_actor
+            from warploco.rl.checkpoint import make_actor
 
-        actor = make_actor(self.runner_cfg, device=str(self._env.torch_device))  # a side copy
-        actor.load_state_dict(policy.state_dict())
-        actor.eval()
-        for p in actor.parameters():
-            p.requires_grad_(False)
+            self._actor = make_actor(self.runner_cfg, device=str(self._env.torch_device)).eval()  # the side copy
+        self._actor.load_state_dict(policy.state_dict())
         self._env.reset(seed=self.seed)
-        with torch.inference_mode():
-            trace, _ = ev._warp_trace(self._env, ev.actor_callable(actor, self.num_envs), self._schedule)
+        trace, _ = ev.warp_trace(self._env, ev.actor_callable(self._actor, self.num_envs), self._schedule)
         table = g.compute_table(trace)
         res = g.check_gate(table)
         el = time.perf_counter() - t0
