@@ -110,7 +110,7 @@ def test_stance_balls_locked_on_the_ground(synthetic_set, model):
     runs = 0
     for f, side in enumerate(("left", "right")):
         b = model.point_names.index(f"{side}_ball")
-        for s0, s1 in retarget._runs(stance[:, f]):
+        for s0, s1 in quality._runs(stance[:, f]):
             np.testing.assert_allclose(targets[s0:s1, b], np.broadcast_to(targets[s0, b], (s1 - s0, 3)), atol=1e-9)
             assert abs(targets[s0, b, 2] - robot.FOOT_CAPSULE_RADIUS) < 1e-9
             assert np.all(weights[s0:s1, b] > weights[s0:s1, 0])

@@ -324,7 +324,7 @@ def build_targets(
     # moves its points (ankle, foot, ball).
     corr = np.full((2, n, 3), np.nan)
     for f in range(2):
-        for s0, s1 in _runs(stance[:, f]):
+        for s0, s1 in quality._runs(stance[:, f]):
             corr[f, s0:s1] = np.array([*tgt[s0:s1, balls[f], :2].mean(axis=0), ground]) - tgt[s0:s1, balls[f]]
             corr[f, s0:s1, 2] *= config.stance_lock_z
             corr[f, s0:s1, :2] *= config.stance_lock_xy
@@ -437,12 +437,6 @@ def _interp_rows(t: np.ndarray, tk: np.ndarray, xk: np.ndarray) -> np.ndarray:
     span = np.where(tk[j] > tk[i], tk[j] - tk[i], 1)
     w = np.clip((t - tk[i]) / span, 0.0, 1.0)[:, None]
     return xk[i] * (1.0 - w) + xk[j] * w
-
-
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    """[start, end) of every run of True in a 1-D mask."""
-    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
-    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True))
 
 
 def smooth(x: np.ndarray, sigma: float) -> np.ndarray:
