@@ -41,6 +41,7 @@ import numpy as np
 import warp as wp
 
 from warploco.kernels import control as k_ctrl
+from warploco.kernels import observations as k_obs
 from warploco.kernels._validate import check_array as _check
 
 if TYPE_CHECKING:
@@ -477,17 +478,24 @@ def pushes(params, root_body: int, rng_state, push_timer, push_left, push_vec, x
     )
 
 
+# Noisy columns of the policy observation (kernels.observations layout): ang vel, gravity, joint pos, joint vel.
+_GRAV = wp.constant(k_obs.POLICY_SLICES["projected_gravity"].start)
+_JPOS = wp.constant(k_obs.POLICY_SLICES["joint_pos"].start)
+_JVEL = wp.constant(k_obs.POLICY_SLICES["joint_vel"].start)
+_NOISY = wp.constant(k_obs.POLICY_SLICES["joint_vel"].stop)
+
+
 @wp.kernel
 def _observation_noise(params: DomainRandParams, rng_state: wp.array[wp.uint32], obs: wp.array2d[float]):
     i = wp.tid()
     s = rng_state[i]
-    for c in range(44):
+    for c in range(_NOISY):
         half = wp.float32(0.0)
-        if c < 3:
+        if c < _GRAV:
             half = params.noise[0] * params.obs_scale[0]
-        elif c < 6:
+        elif c < _JPOS:
             half = params.noise[1]
-        elif c < 25:
+        elif c < _JVEL:
             half = params.noise[2] * params.obs_scale[1]
         else:
             half = params.noise[3] * params.obs_scale[2]
@@ -507,6 +515,6 @@ def observation_noise(params, rng_state, obs_policy) -> None:
     dev = obs_policy.device
     _check("rng_state", rng_state, wp.uint32, (n,), dev)
     _check("obs_policy", obs_policy, wp.float32, (n, None), dev)
-    if obs_policy.shape[1] < 44:
-        raise ValueError(f"obs_policy: {obs_policy.shape[1]} columns, expected >= 44")
+    if obs_policy.shape[1] < _NOISY:
+        raise ValueError(f"obs_policy: {obs_policy.shape[1]} columns, expected >= {_NOISY}")
     wp.launch(_observation_noise, dim=n, inputs=[params], outputs=[rng_state, obs_policy], device=dev)
