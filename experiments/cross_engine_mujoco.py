@@ -38,7 +38,6 @@ GOALS = {
     "side_left": (0.0, 0.3, 0.0),
     "turn_left": (0.0, 0.0, 0.6),
 }
-NO_NOISE = {"joint_pos_noise_rad": 0.0, "joint_vel_noise_rad_s": 0.0, "root_vel_noise": 0.0, "random_yaw": False}
 
 
 def warp_rollout(pol: DeployedPolicy, cmd: np.ndarray, device: str, motions: Path | None) -> tuple[np.ndarray, str]:
@@ -121,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     w, card = warp_rollout(pol, cmd, a.device, a.motions)
     t_warp = time.perf_counter() - t0
     t0 = time.perf_counter()
-    c = em.rollout(pol, cmd, dt_policy=dt, seed=0, model=m, resets=NO_NOISE)["base_vel"]
+    c = em.rollout(pol, cmd, dt_policy=dt, seed=0, model=m, resets=em.NO_RESET_NOISE)["base_vel"]
     t_c = time.perf_counter() - t0
     ss = slice(min(int(round(1.0 / dt)), T - 1), T)
     rows = []

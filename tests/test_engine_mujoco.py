@@ -17,8 +17,6 @@ from warploco.rl import engine_mujoco as em
 from warploco.rl.config import PolicyCfg, RunnerCfg
 from warploco.rl.presets import TrainCfg
 
-NO_NOISE = {"joint_pos_noise_rad": 0.0, "joint_vel_noise_rad_s": 0.0, "root_vel_noise": 0.0, "random_yaw": False}
-
 
 def _env_cfg() -> EnvCfg:
     env = EnvCfg()
@@ -83,7 +81,7 @@ def test_model_is_the_envs(env, model):
 def test_zero_action_trajectory_equals_the_warp_env(env, zero, model):
     """Same initial state (the standing pose on the ground, no noise), zero action for 1 s in both engines."""
     T = 50
-    r = em.rollout(zero, _command(model, T, 1), dt_policy=0.02, seed=0, resets=NO_NOISE)
+    r = em.rollout(zero, _command(model, T, 1), dt_policy=0.02, seed=0, resets=em.NO_RESET_NOISE)
     vel, hand = [], []
     for _ in range(T):
         env.step(torch.zeros(2, robot.NUM_JOINTS))
@@ -146,7 +144,7 @@ def test_state_quantities_equal_the_env_kernels(env, model):
 
 def test_zero_action_falls(zero, model):
     T, E = 150, 3
-    r = em.rollout(zero, _command(model, T, E), dt_policy=0.02, seed=0, resets=NO_NOISE)
+    r = em.rollout(zero, _command(model, T, E), dt_policy=0.02, seed=0, resets=em.NO_RESET_NOISE)
     fell = r["fell"]
     assert (fell.sum(0) == 1).all()  # each env falls once and is not stepped after
     t_fall = fell.argmax(0)

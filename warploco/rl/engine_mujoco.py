@@ -63,6 +63,9 @@ DEFAULT_OBS_NOISE = {"base_ang_vel": 0.2, "projected_gravity": 0.05, "joint_pos"
 """Std of the robustness table's observation noise per term [rad/s, -, rad, rad/s] (legged_gym's
 noise scales at noise level 1)."""
 
+NO_RESET_NOISE = {"joint_pos_noise_rad": 0.0, "joint_vel_noise_rad_s": 0.0, "root_vel_noise": 0.0, "random_yaw": False}
+""":func:`rollout`'s ``resets`` for the exact standing pose at heading 0 (no joint, velocity or yaw noise)."""
+
 
 # ----------------------------------------------------------------------------------------------
 # The model
