@@ -10,13 +10,13 @@ import json
 import numpy as np
 import pytest
 import torch
+from ckpt_helpers import write_untrained_checkpoint
 
 from warploco import robot
 from warploco.config import EnvCfg
 from warploco.export import policy as pol
 from warploco.export.deployed import DeployedPolicy, check_spec, observation
 from warploco.kernels import observations
-from warploco.rl import checkpoint as ck
 from warploco.rl.config import PolicyCfg, RunnerCfg
 from warploco.rl.presets import TrainCfg
 
@@ -35,23 +35,7 @@ def checkpoint(tmp_path_factory):
     cfg = TrainCfg(
         preset="test", env=_env_cfg(), runner=RunnerCfg(policy=PolicyCfg(actor_hidden_dims=(32, 16))), num_envs=8
     )
-    actor = ck.make_actor(cfg.runner)
-    norm = actor.obs_normalizer
-    with torch.no_grad():
-        norm._mean.copy_(torch.randn_like(norm._mean))
-        norm._std.copy_(torch.rand_like(norm._std) * 2 + 0.1)
-        norm._var.copy_(norm._std**2)
-        norm.count.fill_(1000)
-    data = {
-        "actor_state_dict": actor.state_dict(),
-        "critic_state_dict": {},
-        "optimizer_state_dict": {},
-        "iter": 7,
-        "infos": {"warploco": ck.make_meta(cfg)},
-    }
-    path = tmp_path_factory.mktemp("ckpt") / "model_7.pt"
-    torch.save(data, path)
-    return path
+    return write_untrained_checkpoint(tmp_path_factory.mktemp("ckpt") / "model_7.pt", cfg, iteration=7)
 
 
 @pytest.fixture(scope="module")

@@ -12,6 +12,7 @@ import logging
 import numpy as np
 import pytest
 import torch
+from ckpt_helpers import write_untrained_checkpoint
 from tensordict import TensorDict
 
 from warploco import robot
@@ -35,23 +36,9 @@ def checkpoint(tmp_path_factory):
     """A checkpoint as OnPolicyRunner.save writes it, with a 'trained' normaliser (non-trivial mean/std)."""
     torch.manual_seed(0)
     cfg = _cfg()
-    actor = ck.make_actor(cfg.runner)
-    norm = actor.obs_normalizer
-    with torch.no_grad():
-        norm._mean.copy_(torch.randn_like(norm._mean))
-        norm._std.copy_(torch.rand_like(norm._std) * 2 + 0.1)
-        norm._var.copy_(norm._std**2)
-        norm.count.fill_(1000)
-    data = {
-        "actor_state_dict": actor.state_dict(),
-        "critic_state_dict": {},
-        "optimizer_state_dict": {},
-        "iter": 42,  # rsl-rl's counter, one behind the PPO updates in a chunked run
-        "infos": {"warploco": {**ck.make_meta(cfg), "state": {"updates": 43}}},
-    }
+    # iter: rsl-rl's counter, one behind the PPO updates in a chunked run
     path = tmp_path_factory.mktemp("ckpt") / "model_42.pt"
-    torch.save(data, path)
-    return path
+    return write_untrained_checkpoint(path, cfg, iteration=42, meta_extra={"state": {"updates": 43}})
 
 
 @pytest.fixture(scope="module")
