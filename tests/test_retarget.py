@@ -233,20 +233,43 @@ def test_real_clips_meet_the_issue_8_gates(cpu):
 
 
 def test_polish_pass_lowers_the_joint_jerk(cpu):
-    """The jerk term (smoothing + IK pulled toward the smooth path) on the committed CMU walk: joint
-    jerk at 30 Hz under the public H1 retarget's 346 rad/s^3, key points still < 2 cm. The baseline
-    (no temporal smoothing at all: frames solved independently) fails that bound."""
+    """The jerk term (smoothing + IK pulled toward the smooth path, then the jerk-penalised fit) on the
+    committed CMU walk: joint jerk at 30 Hz under the public H1 retarget's 346 rad/s^3, key points
+    still < 2 cm. The baseline (no temporal smoothing at all: frames solved independently) fails that bound."""
     import dataclasses
     from pathlib import Path
 
     path = Path(__file__).resolve().parents[1] / "assets" / "motions" / "cmu" / "cmu_02_01_walk.bvh"
     res = retarget.retarget_files([path], device=cpu, strict=True)
-    raw = dataclasses.replace(retarget.RetargetConfig(), smooth_sigma=0.0, polish_passes=0)
+    raw = dataclasses.replace(retarget.RetargetConfig(), smooth_sigma=0.0, polish_passes=0, jerk_cutoff=0.0)
     base = retarget.retarget_files([path], device=cpu, strict=True, config=raw)
     c, b = res.report["clips"][0], base.report["clips"][0]
     print(f"\njerk at 30 Hz: {c['jerk_30hz']:.0f} rad/s^3 (no smoothing: {b['jerk_30hz']:.0f})")
     assert c["jerk_30hz"] <= 346.0 < b["jerk_30hz"]
     assert c["kp_err_mean"] < 0.02 and c["limit_violations"] == 0
+
+
+def test_jerk_term_brings_the_start_walk_stop_clip_under_the_unitree_jerk(cpu):
+    """Issue 21 on the committed CMU start-walk-stop clip (the real clip whose polish pass alone leaves
+    it at ~400 rad/s^3): with the jerk-penalised fit (``jerk_cutoff``) its joint jerk at 30 Hz is
+    under the public H1 retarget's 346 rad/s^3 with the key points < 2 cm, no limit violation, no
+    penetration and the near-floor skate under the Unitree figures (mean 0.47 m/s); the same pipeline
+    without it (``jerk_cutoff=0``, the baseline row) is over 346."""
+    import dataclasses
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "assets" / "motions" / "cmu" / "cmu_131_01_start_walk_stop_3dsmax.bvh"
+    res = retarget.retarget_files([path], device=cpu, strict=True)
+    off = dataclasses.replace(retarget.RetargetConfig(), jerk_cutoff=0.0)
+    base = retarget.retarget_files([path], device=cpu, strict=True, config=off)
+    c, b = res.report["clips"][0], base.report["clips"][0]
+    print(f"\ncmu_131 jerk at 30 Hz: {c['jerk_30hz']:.0f} rad/s^3, kp {100 * c['kp_err_mean']:.2f} cm"
+          f" (no jerk fit: {b['jerk_30hz']:.0f}, {100 * b['kp_err_mean']:.2f} cm)")  # fmt: skip
+    assert c["jerk_30hz"] <= 346.0 < b["jerk_30hz"]
+    assert c["kp_err_mean"] < 0.02 and c["limit_violations"] == 0 and c["penetration"] <= 0.01
+    assert c["skate_floor_mean"] <= 0.47 and c["skate_share_0p5"] <= b["skate_share_0p5"] + 0.01
+    lo, hi = robot.H1.joint_array("range").T
+    assert np.all(res.library.q >= lo) and np.all(res.library.q <= hi)
 
 
 def test_trunk_lean_goes_to_the_pelvis_not_its_twist():

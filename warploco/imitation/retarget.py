@@ -32,7 +32,11 @@ Pipeline, batched over every frame of every clip at once:
    forfeit the GPU's parallelism). The jerk term: ``polish_passes`` more rounds of smoothing
    (``polish_sigma``) and IK pulled toward the smooth path (``polish_reg``), so that joints the key
    points leave free (a straight arm's yaw) and the contact transitions follow a smooth path while
-   the stance locks (weighted up) and the hard limits hold.
+   the stance locks (weighted up) and the hard limits hold. Last, the jerk-penalised fit
+   (``jerk_cutoff``): each clip's joint angles and root pose become the least-squares trajectory
+   with a third-difference (jerk) penalty, a zero-phase low-pass (half amplitude at 8.5 Hz by
+   default) that removes the targets' capture noise and the per-frame solutions' jitter; the joints
+   are clipped into their limits after it.
 4. **Post.** Frames whose lowest geom point is below the floor are lifted (smoothly); quality is
    measured (:func:`warploco.imitation.quality.clip_metrics`: key-point errors to the targets and to
    the scaled human joints, limits, foot skate on the source's stance frames, penetration) and the
@@ -167,6 +171,15 @@ class RetargetConfig:
     """Pull toward the smoothed trajectory in the polish passes [1/rad^2]."""
     polish_iterations: int = 2
     """LM iterations per polish pass."""
+    jerk_cutoff: float = 8.5
+    """The jerk term's cutoff [Hz] (0: off): after the polish passes, the joint angles and the root
+    pose of each clip become the minimiser of |y - x|^2 + lam |D^3 y|^2 (D^3: third differences at
+    the output rate; :func:`warploco.kernels.ik.jerk_smooth`), a zero-phase low-pass whose amplitude
+    gain is 1/2 at this frequency (:func:`warploco.kernels.ik.jerk_lambda`). The IK's per-frame solutions
+    carry the targets' high-frequency content (capture noise, amplified by the long robot bones
+    that the human joint rotations turn) and LM jitter; on the real clips most of the joint jerk
+    is above 10 Hz. Joint limits are enforced after it (clipped), penetration by the lift after it.
+    Off at output rates of at most twice the cutoff (nothing above it to remove)."""
     stance_lock_z: float = 1.0
     """Share of the vertical stance lock (ball to the ground) applied."""
     stance_lock_xy: float = 1.0
@@ -564,6 +577,16 @@ def _retarget_batch(clips: list[_Clip], model, geoms: quality.RobotGeoms, config
             q[s] = np.clip(smooth(q[s], config.polish_sigma), lo, hi)
         rp, rq, q = _solve(
             solver, arrays, (rp, rq, q), q, np.full(model.njoint, config.polish_reg), config.polish_iterations
+        )
+    if 0 < config.jerk_cutoff < clips[0].motion.fps / 2:  # the jerk term: a jerk-penalised least-squares fit
+        for s in sl:
+            rq[s] = rot.quat_continuous(rq[s])
+        lam = ik.jerk_lambda(config.jerk_cutoff, clips[0].motion.fps)
+        y = ik.jerk_smooth(np.concatenate([q, rp, rq], axis=1), lengths, lam, device=dev)
+        q, rp, rq = (
+            np.clip(y[:, : q.shape[1]], lo, hi),
+            y[:, q.shape[1] : q.shape[1] + 3],
+            rot.quat_normalize(y[:, -4:]),
         )
     ik_s = time.perf_counter() - t0
     q = np.clip(q, lo, hi)  # float32 -> float64 rounding may sit 1e-8 outside a limit

@@ -373,3 +373,93 @@ def fk_lowest(model: FkModel, geoms, qpos: np.ndarray) -> tuple[np.ndarray, np.n
     low = wp.empty(qpos.shape[0], dtype=float, device=dev)
     wp.launch(lowest_geom_z, dim=qpos.shape[0], inputs=[data.xpos, data.xquat, *tables, low], device=dev)
     return data.points.numpy().astype(np.float64), low.numpy().astype(np.float64)
+
+
+# --------------------------------------------------------------------------------------------
+# Jerk-penalised smoothing of trajectories (the retargeter's jerk term), one thread per clip
+
+
+@wp.func
+def _dtd(i: int, j: int, n: int) -> wp.float64:
+    """Entry (i, j) of D^T D for the third-difference operator D ((n - 3) x n, rows (-1, 3, -3, 1))."""
+    c = wp.vec4d(wp.float64(-1.0), wp.float64(3.0), wp.float64(-3.0), wp.float64(1.0))
+    s = wp.float64(0.0)
+    r0 = wp.max(wp.max(i, j) - 3, 0)
+    r1 = wp.min(wp.min(i, j), n - 4)
+    for r in range(r0, r1 + 1):
+        s += c[i - r] * c[j - r]
+    return s
+
+
+@wp.kernel(enable_backward=False, module="unique")
+def jerk_smooth_kernel(
+    clip_start: wp.array[int],
+    clip_len: wp.array[int],
+    lam: wp.float64,
+    band: wp.array2d[wp.float64],
+    x: wp.array2d[wp.float64],
+):
+    """Per clip c (thread): every column of ``x`` over the clip's rows becomes the minimiser y of
+    |y - x|^2 + lam |D y|^2 (D: third differences), i.e. (I + lam D^T D) y = x, solved by a banded
+    Cholesky factorisation (bandwidth 3, factor in ``band`` (N, 4): band[i, m] = L[i, i - m]).
+    Clips shorter than 4 rows are left unchanged (no third difference)."""
+    c = wp.tid()
+    s0 = clip_start[c]
+    n = clip_len[c]
+    if n < 4:
+        return
+    for i in range(n):
+        for m in range(3, -1, -1):  # L[i, j], j = i - m, from the leftmost band entry to the diagonal
+            j = i - m
+            if j >= 0:
+                a = lam * _dtd(i, j, n)
+                if m == 0:
+                    a += wp.float64(1.0)
+                for k in range(wp.max(i - 3, 0), j):
+                    a -= band[s0 + i, i - k] * band[s0 + j, j - k]
+                if m == 0:
+                    band[s0 + i, 0] = wp.sqrt(a)
+                else:
+                    band[s0 + i, m] = a / band[s0 + j, 0]
+    for d in range(x.shape[1]):
+        for i in range(n):  # L y = x
+            v = x[s0 + i, d]
+            for m in range(1, wp.min(i, 3) + 1):
+                v -= band[s0 + i, m] * x[s0 + i - m, d]
+            x[s0 + i, d] = v / band[s0 + i, 0]
+        for ii in range(n):  # L^T y' = y
+            i = n - 1 - ii
+            v = x[s0 + i, d]
+            for m in range(1, wp.min(n - 1 - i, 3) + 1):
+                v -= band[s0 + i + m, m] * x[s0 + i + m, d]
+            x[s0 + i, d] = v / band[s0 + i, 0]
+
+
+def jerk_lambda(cutoff_hz: float, fps: float) -> float:
+    """Weight ``lam`` of the jerk term whose smoother (:func:`jerk_smooth`) halves the amplitude of a
+    sinusoid at ``cutoff_hz`` [Hz] sampled at ``fps`` [Hz]: away from the clip ends its gain at f is
+    1 / (1 + lam (2 sin(pi f / fps))^6), a zero-phase sixth-order low-pass, so lam = (2 sin(pi cutoff / fps))^-6."""
+    if not 0.0 < cutoff_hz < fps / 2.0:
+        raise ValueError(f"jerk_lambda: cutoff {cutoff_hz} Hz must lie in (0, fps / 2 = {fps / 2} Hz)")
+    return float((2.0 * np.sin(np.pi * cutoff_hz / fps)) ** -6)
+
+
+def jerk_smooth(x: np.ndarray, lengths, lam: float, device=None) -> np.ndarray:
+    """Jerk-penalised smoothing of trajectories: per clip (consecutive rows of ``x`` (N, D), clip
+    lengths ``lengths`` summing to N) and column, the minimiser y of |y - x|^2 + lam |D^3 y|^2 with
+    D^3 the third finite difference (no boundary condition: a quadratic trend is kept exactly).
+    Runs on ``device`` (float64); returns a new (N, D) float64 array."""
+    x = np.asarray(x, dtype=np.float64)
+    lengths = np.asarray(lengths, dtype=np.int64)
+    if x.ndim != 2 or lengths.ndim != 1 or int(lengths.sum()) != x.shape[0] or (lengths < 0).any():
+        raise ValueError(f"jerk_smooth: x (N, D) with N = sum(lengths); got {x.shape} and {lengths.sum()}")
+    if not lam >= 0.0:
+        raise ValueError(f"jerk_smooth: lam must be >= 0, got {lam}")
+    if lam == 0.0 or x.size == 0:
+        return x.copy()
+    starts = wp.array(np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int32), dtype=int, device=device)
+    counts = wp.array(lengths.astype(np.int32), dtype=int, device=device)
+    xs = wp.array(np.ascontiguousarray(x), dtype=wp.float64, device=device)
+    band = wp.empty((x.shape[0], 4), dtype=wp.float64, device=device)
+    wp.launch(jerk_smooth_kernel, dim=len(lengths), inputs=[starts, counts, wp.float64(lam), band, xs], device=device)
+    return xs.numpy()
