@@ -1,17 +1,20 @@
 """Batched point-target inverse kinematics on the FK tables of :mod:`warploco.kernels.fk` (the retargeter's solver).
 
 Damped Gauss-Newton (Levenberg-Marquardt) with box limits, one thread per world (problem).
-Unknowns per world (ndof = 6 + njoint): root translation (3, world), root rotation increment
-(3, world axis-angle, left-multiplied), hinge angles. Residuals: sqrt(w_k) (p_k - t_k) for every
+Unknowns per world (ndof = njoint + 6): hinge angles, root translation (3, world), root rotation
+increment (3, world axis-angle, left-multiplied). Residuals: sqrt(w_k) (p_k - t_k) for every
 key point, sqrt(reg_j) (q_j - qref_j) for every hinge. The analytic Jacobian of a point is the
 identity for the root translation, e_i x (p - root) for the root rotation and axis_w x (p - anchor_w)
 for every hinge between the point's body and the root. Each iteration forms the normal equations in
-thread-local memory, damps them (Marquardt), solves by Cholesky, and fixes joints that sit on a
+thread-local memory (the root's block from sums over the points, each hinge's world axis and anchor
+once), damps them (Marquardt), solves by an envelope Cholesky (a leg's hinges couple only to that
+leg's and the root's unknowns), and fixes joints that sit on a
 limit and would be pushed out (one active-set re-solve); the step is then clamped into the limits,
 so iterates never violate them. A step is kept only if it lowers the cost (else the damping grows).
 
-Public: :class:`PointIK` (buffers allocated once; :meth:`PointIK.solve` launches the FK and the
-iteration kernel in turn).
+Public: :class:`PointIK` (buffers allocated once; :meth:`PointIK.solve` is one launch: each thread
+runs its world's whole LM loop, forward kinematics included, in thread-local memory and stops as
+soon as its world has converged).
 """
 
 from __future__ import annotations
@@ -22,196 +25,301 @@ from typing import Any
 import numpy as np
 import warp as wp
 
-from warploco.kernels.fk import FkData, FkModel, fk_data, forward_kinematics
+from warploco.kernels.fk import FkData, FkModel, fk_data
 from warploco.kernels.math import quat_mul, quat_normalize, rotate
 
 
 @functools.cache
-def _ik_kernel(njoint: int, maxchain: int):
+def _ik_kernel(njoint: int, maxchain: int, nbody: int, npoint: int):
     ndof = 6 + njoint
+    depth = max(maxchain - 6, 1)  # hinges between a point's body and the root, at most
     Mat = wp.types.matrix(shape=(ndof, ndof), dtype=wp.float32)
     Vec = wp.types.vector(length=ndof, dtype=wp.float32)
-    Cols = wp.types.matrix(shape=(maxchain, 3), dtype=wp.float32)
-    Ids = wp.types.vector(length=maxchain, dtype=wp.int32)
+    Cols = wp.types.matrix(shape=(depth, 3), dtype=wp.float32)
+    Ids = wp.types.vector(length=depth, dtype=wp.int32)
+    Bodies = wp.types.matrix(shape=(nbody, 3), dtype=wp.float32)
+    BodyPos = Bodies
+    BodyQuat = wp.types.matrix(shape=(nbody, 4), dtype=wp.float32)
+    Points = wp.types.matrix(shape=(npoint, 3), dtype=wp.float32)
+    Joints = wp.types.vector(length=njoint, dtype=wp.float32)
 
     @wp.func
-    def chol_solve(a: Any, b: Any):
-        # a = L L^T in place (lower triangle), then two triangular solves; returns a^-1 b.
+    def chol_solve(a: Any, b: Any, first: Any):
+        # a = L L^T in place (lower triangle), then two triangular solves; returns a^-1 b. Envelope
+        # (profile) Cholesky: row i of a, and so of L, is zero left of column first[i] (a leg's hinges
+        # couple only to that leg's and the root's unknowns), so those products are skipped.
         for j in range(ndof):
+            fj = first[j]
             s = a[j, j]
-            for k in range(j):
+            for k in range(fj, j):
                 s -= a[j, k] * a[j, k]
             d = wp.sqrt(wp.max(s, 1.0e-12))
             a[j, j] = d
             for i in range(j + 1, ndof):
-                t = a[i, j]
-                for k in range(j):
-                    t -= a[i, k] * a[j, k]
-                a[i, j] = t / d
+                fi = first[i]
+                if fi <= j:
+                    t = a[i, j]
+                    for k in range(wp.max(fi, fj), j):
+                        t -= a[i, k] * a[j, k]
+                    a[i, j] = t / d
         x = b
         for i in range(ndof):
             s = x[i]
-            for k in range(i):
+            for k in range(first[i], i):
                 s -= a[i, k] * x[k]
             x[i] = s / a[i, i]
         for ii in range(ndof):
             i = ndof - 1 - ii
             s = x[i]
             for k in range(i + 1, ndof):
-                s -= a[k, i] * x[k]
+                if first[k] <= i:
+                    s -= a[k, i] * x[k]
             x[i] = s / a[i, i]
         return x
 
     @wp.kernel(enable_backward=False, module="unique")
-    def ik_iterate(
+    def ik_solve(
         # Model:
         body_parent: wp.array[int],
+        body_pos: wp.array[wp.vec3],
+        body_quat: wp.array[wp.quat],
         body_jnt: wp.array[int],
         jnt_axis: wp.array[wp.vec3],
         jnt_anchor: wp.array[wp.vec3],
+        jnt_ref: wp.array[float],
         point_body: wp.array[int],
+        point_pos: wp.array[wp.vec3],
         jnt_lower: wp.array[float],
         jnt_upper: wp.array[float],
+        chol_first: wp.array[int],
         # Data in:
         target_in: wp.array2d[wp.vec3],
         weight_in: wp.array2d[float],
         qref_in: wp.array2d[float],
         reg_in: wp.array[float],
-        cand_xpos_in: wp.array2d[wp.vec3],
-        cand_xquat_in: wp.array2d[wp.quat],
-        cand_points_in: wp.array2d[wp.vec3],
-        solve: int,
+        root_pos_in: wp.array[wp.vec3],
+        root_quat_in: wp.array[wp.quat],
+        joint_q_in: wp.array2d[float],
+        iterations: int,
+        lam_init: float,
         lam_min: float,
         lam_max: float,
         rtol: float,
-        # Data in/out (candidate: read, then replaced by the next one; accepted state):
-        cand_root_pos: wp.array[wp.vec3],
-        cand_root_quat: wp.array[wp.quat],
-        cand_joint_q: wp.array2d[float],
-        root_pos: wp.array[wp.vec3],
-        root_quat: wp.array[wp.quat],
-        joint_q: wp.array2d[float],
-        xpos: wp.array2d[wp.vec3],
-        xquat: wp.array2d[wp.quat],
-        points: wp.array2d[wp.vec3],
-        cost: wp.array[float],
-        lam: wp.array[float],
-        done: wp.array[int],
+        # Data out (the accepted solution and its FK):
+        root_pos_out: wp.array[wp.vec3],
+        root_quat_out: wp.array[wp.quat],
+        joint_q_out: wp.array2d[float],
+        xpos_out: wp.array2d[wp.vec3],
+        xquat_out: wp.array2d[wp.quat],
+        points_out: wp.array2d[wp.vec3],
+        cost_out: wp.array[float],
     ):
         w = wp.tid()
         npoint = point_body.shape[0]
-        # Accept the candidate if it lowers the cost.
-        c = float(0.0)  # noqa: UP018 (a Warp dynamic variable, mutated in loops)
-        for k in range(npoint):
-            d = cand_points_in[w, k] - target_in[w, k]
-            c += weight_in[w, k] * wp.dot(d, d)
+        # Candidate (starts at the initial guess) and accepted state, in thread-local memory.
+        c_rp = root_pos_in[w]
+        c_rq = root_quat_in[w]
+        c_q = Joints()
         for j in range(njoint):
-            e = cand_joint_q[w, j] - qref_in[w, j]
-            c += reg_in[j] * e * e
-        c = 0.5 * c
-        if c <= cost[w]:
-            if cost[w] - c <= rtol * c:
-                done[w] = 1  # converged: a step that lowers the cost by less than rtol (relative)
-            cost[w] = c
-            lam[w] = wp.max(lam[w] * 0.3, lam_min)
-            root_pos[w] = cand_root_pos[w]
-            root_quat[w] = cand_root_quat[w]
-            for j in range(njoint):
-                joint_q[w, j] = cand_joint_q[w, j]
-            for b in range(body_parent.shape[0]):
-                xpos[w, b] = cand_xpos_in[w, b]
-                xquat[w, b] = cand_xquat_in[w, b]
+            c_q[j] = joint_q_in[w, j]
+        c_bpos = BodyPos()
+        c_bquat = BodyQuat()
+        c_pts = Points()
+        rp = c_rp
+        rq = c_rq
+        jq = c_q
+        bpos = c_bpos
+        bquat = c_bquat
+        pts = c_pts
+        cost = float(1.0e30)  # noqa: UP018 (Warp dynamic variables, mutated in the loop)
+        lam = float(lam_init)
+        for it in range(iterations + 1):
+            # Forward kinematics of the candidate (as warploco.kernels.fk.forward_kinematics).
+            rqn = quat_normalize(c_rq)
+            for b in range(nbody):
+                parent = body_parent[b]
+                pos = c_rp
+                quat = rqn
+                if parent >= 0:
+                    pv = c_bquat[parent]
+                    pquat = wp.quat(pv[0], pv[1], pv[2], pv[3])
+                    pos = c_bpos[parent] + rotate(pquat, body_pos[b])
+                    quat = quat_mul(pquat, body_quat[b])
+                j = body_jnt[b]
+                if j >= 0:
+                    anchor = pos + rotate(quat, jnt_anchor[b])
+                    half = 0.5 * (c_q[j] - jnt_ref[b])
+                    sh = wp.sin(half)
+                    ax = jnt_axis[b]
+                    quat = quat_mul(quat, wp.quat(wp.cos(half), sh * ax[0], sh * ax[1], sh * ax[2]))
+                    pos = anchor - rotate(quat, jnt_anchor[b])
+                c_bpos[b] = pos
+                c_bquat[b] = wp.vec4(quat[0], quat[1], quat[2], quat[3])
             for k in range(npoint):
-                points[w, k] = cand_points_in[w, k]
-        else:
-            lam[w] = wp.min(lam[w] * 5.0, lam_max)
-            if lam[w] >= lam_max:
-                done[w] = 1  # no descent step left
-        if solve == 0 or done[w] != 0:
-            return
+                pb = point_body[k]
+                pv = c_bquat[pb]
+                c_pts[k] = c_bpos[pb] + rotate(wp.quat(pv[0], pv[1], pv[2], pv[3]), point_pos[k])
+            # Accept the candidate if it lowers the cost.
+            c = float(0.0)  # noqa: UP018
+            for k in range(npoint):
+                d = c_pts[k] - target_in[w, k]
+                c += weight_in[w, k] * wp.dot(d, d)
+            for j in range(njoint):
+                e = c_q[j] - qref_in[w, j]
+                c += reg_in[j] * e * e
+            c = 0.5 * c
+            done = int(0)  # noqa: UP018
+            if c <= cost:
+                if cost - c <= rtol * c:
+                    done = 1  # converged: a step that lowers the cost by less than rtol (relative)
+                cost = c
+                lam = wp.max(lam * 0.3, lam_min)
+                rp = c_rp
+                rq = c_rq
+                jq = c_q
+                bpos = c_bpos
+                bquat = c_bquat
+                pts = c_pts
+            else:
+                lam = wp.min(lam * 5.0, lam_max)
+                if lam >= lam_max:
+                    done = 1  # no descent step left
+            if it == iterations or done != 0:
+                break
 
-        # Normal equations at the accepted state.
-        a = Mat()
-        g = Vec()
-        rp = root_pos[w]
+            # Normal equations at the accepted state. Unknowns: the hinges (index j), then the root's
+            # translation (R .. R + 2) and rotation (R + 3 .. R + 5), R = njoint. Per point (weight wk,
+            # residual r, dp = p - root): the root's columns are e_i (translation) and e_i x dp
+            # (rotation), so its 6 x 6 block and gradient are sums over the points (s0 = sum wk,
+            # s1 = sum wk dp, s2 = sum wk dp dp^T): [[s0 I, -[s1]x], [[s1]x, tr(s2) I - s2]]; a hinge
+            # column c couples to them through wk c (translation) and wk dp x c (rotation), and to the
+            # chain's other hinges through wk c . c'.
+            a = Mat()
+            g = Vec()
+            axes = Bodies()  # world axis and anchor of each body's hinge, once per iteration
+            anchors = Bodies()
+            for b in range(nbody):
+                if body_jnt[b] >= 0:
+                    bv = bquat[b]
+                    q = wp.quat(bv[0], bv[1], bv[2], bv[3])
+                    ax = rotate(q, jnt_axis[b])
+                    an = bpos[b] + rotate(q, jnt_anchor[b])
+                    for i in range(3):
+                        axes[b, i] = ax[i]
+                        anchors[b, i] = an[i]
+            s0 = float(0.0)  # noqa: UP018 (Warp dynamic variables, mutated in the loop)
+            s1 = wp.vec3(0.0)
+            s2 = wp.mat33(0.0)
+            gt = wp.vec3(0.0)
+            gr = wp.vec3(0.0)
+            for k in range(npoint):
+                wk = weight_in[w, k]
+                if wk > 0.0:
+                    p = pts[k]
+                    r = p - target_in[w, k]
+                    dp = p - rp
+                    s0 += wk
+                    s1 += wk * dp
+                    s2 += wk * wp.outer(dp, dp)
+                    gt += wk * r
+                    gr += wk * wp.cross(dp, r)
+                    ids = Ids()
+                    cols = Cols()
+                    n = int(0)  # noqa: UP018
+                    b = point_body[k]
+                    while b >= 0:
+                        j = body_jnt[b]
+                        if j >= 0:
+                            cr = wp.cross(wp.vec3(axes[b, 0], axes[b, 1], axes[b, 2]),
+                                          p - wp.vec3(anchors[b, 0], anchors[b, 1], anchors[b, 2]))  # fmt: skip
+                            ids[n] = j
+                            cols[n, 0] = cr[0]
+                            cols[n, 1] = cr[1]
+                            cols[n, 2] = cr[2]
+                            n += 1
+                        b = body_parent[b]
+                    for u in range(n):
+                        iu = ids[u]
+                        wc = wk * wp.vec3(cols[u, 0], cols[u, 1], cols[u, 2])
+                        g[iu] += wp.dot(wc, r)
+                        rc = wp.cross(dp, wc)
+                        for i in range(3):
+                            a[njoint + i, iu] += wc[i]
+                            a[iu, njoint + i] += wc[i]
+                            a[njoint + 3 + i, iu] += rc[i]
+                            a[iu, njoint + 3 + i] += rc[i]
+                        for v in range(u + 1):
+                            iv = ids[v]
+                            h = wp.dot(wc, wp.vec3(cols[v, 0], cols[v, 1], cols[v, 2]))
+                            a[iu, iv] += h
+                            if u != v:
+                                a[iv, iu] += h
+            t0 = njoint  # root translation
+            r0 = njoint + 3  # root rotation
+            tr = s2[0, 0] + s2[1, 1] + s2[2, 2]
+            for i in range(3):
+                a[t0 + i, t0 + i] = s0
+                g[t0 + i] = gt[i]
+                g[r0 + i] = gr[i]
+                for m in range(3):
+                    a[r0 + i, r0 + m] = -s2[i, m]
+                a[r0 + i, r0 + i] += tr
+            a[t0 + 0, r0 + 1] = s1[2]
+            a[t0 + 0, r0 + 2] = -s1[1]
+            a[t0 + 1, r0 + 0] = -s1[2]
+            a[t0 + 1, r0 + 2] = s1[0]
+            a[t0 + 2, r0 + 0] = s1[1]
+            a[t0 + 2, r0 + 1] = -s1[0]
+            for i in range(3):
+                for m in range(3):
+                    a[r0 + m, t0 + i] = a[t0 + i, r0 + m]
+            for j in range(njoint):
+                a[j, j] += reg_in[j]
+                g[j] += reg_in[j] * (jq[j] - qref_in[w, j])
+            mu = lam
+            for i in range(ndof):
+                a[i, i] += mu * a[i, i] + 1.0e-6
+            dx = chol_solve(a, -g, chol_first)
+            # Joints on a limit that the step pushes outwards are held fixed: re-solve without them.
+            fixed = int(0)  # noqa: UP018
+            for j in range(njoint):
+                qj = jq[j]
+                if (qj + dx[j] < jnt_lower[j] and qj <= jnt_lower[j] + 1.0e-5) or (
+                    qj + dx[j] > jnt_upper[j] and qj >= jnt_upper[j] - 1.0e-5
+                ):
+                    fixed += 1
+                    for i in range(ndof):
+                        a[j, i] = 0.0
+                        a[i, j] = 0.0
+                    a[j, j] = 1.0
+                    g[j] = 0.0
+            if fixed > 0:
+                dx = chol_solve(a, -g, chol_first)
+            # Candidate = state (+) step, clamped into the limits.
+            c_rp = rp + wp.vec3(dx[njoint], dx[njoint + 1], dx[njoint + 2])
+            om = wp.vec3(dx[njoint + 3], dx[njoint + 4], dx[njoint + 5])
+            ang = wp.length(om)
+            dq = wp.quat(1.0, 0.0, 0.0, 0.0)
+            if ang > 1.0e-9:
+                sa = wp.sin(0.5 * ang) / ang
+                dq = wp.quat(wp.cos(0.5 * ang), sa * om[0], sa * om[1], sa * om[2])
+            c_rq = quat_normalize(quat_mul(dq, rq))
+            for j in range(njoint):
+                c_q[j] = wp.clamp(jq[j] + dx[j], jnt_lower[j], jnt_upper[j])
+
+        root_pos_out[w] = rp
+        root_quat_out[w] = rq
+        for j in range(njoint):
+            joint_q_out[w, j] = jq[j]
+        for b in range(nbody):
+            bv = bquat[b]
+            xpos_out[w, b] = bpos[b]
+            xquat_out[w, b] = wp.quat(bv[0], bv[1], bv[2], bv[3])
         for k in range(npoint):
-            wk = weight_in[w, k]
-            if wk > 0.0:
-                p = points[w, k]
-                r = p - target_in[w, k]
-                ids = Ids()
-                cols = Cols()
-                dp = p - rp
-                for i in range(3):
-                    ids[i] = i
-                    cols[i, i] = 1.0
-                    unit = wp.vec3(0.0)
-                    unit[i] = 1.0
-                    cr = wp.cross(unit, dp)
-                    ids[3 + i] = 3 + i
-                    cols[3 + i, 0] = cr[0]
-                    cols[3 + i, 1] = cr[1]
-                    cols[3 + i, 2] = cr[2]
-                n = int(6)  # noqa: UP018
-                b = point_body[k]
-                while b >= 0:
-                    j = body_jnt[b]
-                    if j >= 0:
-                        q = xquat[w, b]
-                        ax = rotate(q, jnt_axis[b])
-                        anchor = xpos[w, b] + rotate(q, jnt_anchor[b])
-                        cr = wp.cross(ax, p - anchor)
-                        ids[n] = 6 + j
-                        cols[n, 0] = cr[0]
-                        cols[n, 1] = cr[1]
-                        cols[n, 2] = cr[2]
-                        n += 1
-                    b = body_parent[b]
-                for u in range(n):
-                    cu = wp.vec3(cols[u, 0], cols[u, 1], cols[u, 2])
-                    iu = ids[u]
-                    g[iu] += wk * wp.dot(cu, r)
-                    for v in range(u + 1):
-                        iv = ids[v]
-                        h = wk * wp.dot(cu, wp.vec3(cols[v, 0], cols[v, 1], cols[v, 2]))
-                        a[iu, iv] += h
-                        if u != v:
-                            a[iv, iu] += h
-        for j in range(njoint):
-            a[6 + j, 6 + j] += reg_in[j]
-            g[6 + j] += reg_in[j] * (joint_q[w, j] - qref_in[w, j])
-        mu = lam[w]
-        for i in range(ndof):
-            a[i, i] += mu * a[i, i] + 1.0e-6
-        dx = chol_solve(a, -g)
-        # Joints on a limit that the step pushes outwards are held fixed: re-solve without them.
-        fixed = int(0)  # noqa: UP018
-        for j in range(njoint):
-            qj = joint_q[w, j]
-            if (qj + dx[6 + j] < jnt_lower[j] and qj <= jnt_lower[j] + 1.0e-5) or (
-                qj + dx[6 + j] > jnt_upper[j] and qj >= jnt_upper[j] - 1.0e-5
-            ):
-                fixed += 1
-                for i in range(ndof):
-                    a[6 + j, i] = 0.0
-                    a[i, 6 + j] = 0.0
-                a[6 + j, 6 + j] = 1.0
-                g[6 + j] = 0.0
-        if fixed > 0:
-            dx = chol_solve(a, -g)
-        # Candidate = state (+) step, clamped into the limits.
-        cand_root_pos[w] = rp + wp.vec3(dx[0], dx[1], dx[2])
-        om = wp.vec3(dx[3], dx[4], dx[5])
-        ang = wp.length(om)
-        dq = wp.quat(1.0, 0.0, 0.0, 0.0)
-        if ang > 1.0e-9:
-            s = wp.sin(0.5 * ang) / ang
-            dq = wp.quat(wp.cos(0.5 * ang), s * om[0], s * om[1], s * om[2])
-        cand_root_quat[w] = quat_normalize(quat_mul(dq, root_quat[w]))
-        for j in range(njoint):
-            cand_joint_q[w, j] = wp.clamp(joint_q[w, j] + dx[6 + j], jnt_lower[j], jnt_upper[j])
+            points_out[w, k] = pts[k]
+        cost_out[w] = cost
 
-    return ik_iterate
+    return ik_solve
 
 
 class PointIK:
@@ -232,13 +340,20 @@ class PointIK:
         self.cur = fk_data(model, nworld)
         self.cand = fk_data(model, nworld)
         self.cost = wp.zeros(nworld, dtype=wp.float32, device=dev)
-        self.lam = wp.zeros(nworld, dtype=wp.float32, device=dev)
-        self.done = wp.zeros(nworld, dtype=wp.int32, device=dev)
         self._lower = wp.array(model.joint_range[:, 0].astype(np.float32), device=dev)
         self._upper = wp.array(model.joint_range[:, 1].astype(np.float32), device=dev)
         jnt = model.body_jnt.numpy()
-        depth = max(sum(1 for i in model.ancestors(int(b)) if jnt[i] >= 0) for b in model.point_body.numpy())
-        self._kernel = _ik_kernel(model.njoint, 6 + depth)
+        chains = [[int(jnt[i]) for i in model.ancestors(int(b)) if jnt[i] >= 0] for b in model.point_body.numpy()]
+        depth = max(len(c) for c in chains)
+        self._kernel = _ik_kernel(model.njoint, 6 + depth, model.nbody, model.npoint)
+        # Envelope of the normal matrix (hinges first, then the root's 6): row j's first nonzero
+        # column is the lowest hinge that shares a key point's chain with hinge j; the root rows are full.
+        first = np.arange(model.njoint + 6)
+        first[model.njoint :] = 0
+        for c in chains:
+            for j in c:
+                first[j] = min(first[j], *c)
+        self._first = wp.array(first.astype(np.int32), dtype=int, device=dev)
 
     def solve(
         self,
@@ -277,25 +392,19 @@ class PointIK:
         ):
             if arr.shape != shape:
                 raise ValueError(f"PointIK.solve: {name} shape {arr.shape}, expected {shape}")
-        self.cost.fill_(1.0e30)
-        self.lam.fill_(lam_init)
-        self.done.zero_()
         cur, cand = self.cur, self.cand
-        for it in range(iterations + 1):
-            forward_kinematics(m, cand.root_pos, cand.root_quat, cand.joint_q, cand)
-            wp.launch(
-                self._kernel,
-                dim=n,
-                inputs=[
-                    m.body_parent, m.body_jnt, m.jnt_axis, m.jnt_anchor, m.point_body, self._lower, self._upper,
-                    target, weight, qref, reg, cand.xpos, cand.xquat, cand.points,
-                    int(it < iterations), lam_min, lam_max, rtol,
-                    cand.root_pos, cand.root_quat, cand.joint_q,
-                    cur.root_pos, cur.root_quat, cur.joint_q, cur.xpos, cur.xquat, cur.points,
-                    self.cost, self.lam, self.done,
-                ],
-                device=m.device,
-            )  # fmt: skip
+        wp.launch(
+            self._kernel,
+            dim=n,
+            inputs=[
+                m.body_parent, m.body_pos, m.body_quat, m.body_jnt, m.jnt_axis, m.jnt_anchor, m.jnt_ref, m.point_body,
+                m.point_pos, self._lower, self._upper, self._first,
+                target, weight, qref, reg, cand.root_pos, cand.root_quat, cand.joint_q,
+                int(iterations), float(lam_init), float(lam_min), float(lam_max), float(rtol),
+                cur.root_pos, cur.root_quat, cur.joint_q, cur.xpos, cur.xquat, cur.points, self.cost,
+            ],
+            device=m.device,
+        )  # fmt: skip
         return cur
 
 
