@@ -148,6 +148,9 @@ def main(argv=None) -> int:
     ap.add_argument("--batch-frames", type=int, default=None, help="frames solved together (default: the config's)")
     ap.add_argument("--fps", type=float, default=50.0, help="output frame rate [Hz]")
     ap.add_argument("--workers", type=int, default=None, help="loader processes (default: by device)")
+    ap.add_argument(
+        "--no-loader-thread", action="store_true", help="load between batches, not in a thread beside the solver"
+    )
     args = ap.parse_args(argv)
 
     import logging
@@ -169,10 +172,12 @@ def main(argv=None) -> int:
     gen_s = time.perf_counter() - t0
     paths = real + syn
     cfg = retarget.RetargetConfig()
-    if args.batch_frames:
-        import dataclasses
+    import dataclasses
 
-        cfg = dataclasses.replace(cfg, max_batch_frames=args.batch_frames)
+    if args.batch_frames:
+        cfg = dataclasses.replace(cfg, max_batch_frames=args.batch_frames, cpu_stream_batch_frames=args.batch_frames)
+    if args.no_loader_thread:
+        cfg = dataclasses.replace(cfg, loader_thread=False)
     lib_path = args.out / "lib.npz"
     for p in (lib_path, lib_path.with_suffix(".report.json")):
         p.unlink(missing_ok=True)

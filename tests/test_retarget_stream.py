@@ -79,6 +79,11 @@ def test_streamed_library_equals_the_in_memory_one(root, tmp_path, cpu):
                                       device=cpu, progress=False, workers=1)  # fmt: skip
     np.testing.assert_array_equal(MotionLibrary.load(pooled.library).q, lib.q)
     assert [c["kp_err_mean"] for c in pooled.report["clips"]] == [c["kp_err_mean"] for c in run.report["clips"]]
+    # the CPU default loads in a thread beside the solver (the run above); loading between batches is the same
+    serial = dataclasses.replace(small, loader_thread=False)
+    between = retarget.retarget_stream(paths, out=tmp_path / "serial.npz", amass_root=root, config=serial,
+                                       device=cpu, progress=False)  # fmt: skip
+    np.testing.assert_array_equal(MotionLibrary.load(between.library).q, lib.q)
 
 
 class _Interrupted(Exception):

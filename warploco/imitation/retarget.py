@@ -199,6 +199,13 @@ class RetargetConfig:
     loader_workers: int = -1
     """Processes loading clips and building targets ahead of the solver in a streamed run (-1: by
     device, :func:`loader_workers`)."""
+    loader_thread: bool = True
+    """Without loader processes, a streamed run loads clips and builds their targets in one thread
+    ahead of the solver (the IK kernels release the GIL, so the two overlap) instead of between batches."""
+    cpu_stream_batch_frames: int = 16_384
+    """On the CPU, a streamed run's batches hold at most this many frames (and ``max_batch_frames``):
+    the loader (thread or processes) builds the next batches' targets while one is solved, instead of
+    the solver threads waiting for a whole 262 k-frame batch to load."""
 
 
 @dataclass
@@ -208,9 +215,10 @@ class RetargetResult:
     library: MotionLibrary | None
     report: dict = field(default_factory=dict)
 
-    def save(self, path: str | Path) -> Path:
-        """Write the library to ``path`` (.npz) and the report next to it (``<stem>.report.json``),
-        each atomically; returns the report's path. Raises ``ValueError`` if no clip survived."""
+    def save(self, path: str | Path, *, indent: int | None = 2) -> Path:
+        """Write the library to ``path`` (.npz) and the report next to it (``<stem>.report.json``,
+        ``indent``: None writes one line, with the C encoder), each atomically; returns the report's
+        path. Raises ``ValueError`` if no clip survived."""
         import json
 
         from warploco.atomic import write_text_atomic
@@ -220,7 +228,7 @@ class RetargetResult:
             raise ValueError(f"{path}: no clip could be retargeted; nothing written")
         self.library.save(path)
         report = path.with_suffix(".report.json")
-        write_text_atomic(report, json.dumps(self.report, indent=2) + "\n")
+        write_text_atomic(report, json.dumps(self.report, indent=indent) + "\n")
         return report
 
 
@@ -735,8 +743,8 @@ def _retarget_clips(
 
 def loader_workers(config: RetargetConfig, device: str) -> int:
     """Loader processes of :func:`retarget_stream`: ``config.loader_workers``, or by default none on
-    the CPU (its cores run the solver threads) and one per spare core (up to 8) beside a GPU, whose
-    batches would otherwise wait for the loading and target building of the next ones."""
+    the CPU (one loader thread there instead, ``loader_thread``) and one per spare core (up to 8)
+    beside a GPU, whose batches would otherwise wait for the loading and target building of the next ones."""
     import os
 
     if config.loader_workers >= 0:
@@ -935,12 +943,15 @@ def parts_dir(out: str | Path) -> Path:
     return out.with_name(out.stem + ".parts")
 
 
+_RUN_ONLY = ("keypoints", "max_batch_frames", "cpu_threads", "cpu_stream_batch_frames", "loader_workers",
+             "post_threads", "loader_thread")  # fmt: skip
+"""Config fields that change how a run is split and scheduled, not its results (left out of the resume key)."""
+
+
 def _settings_key(config: RetargetConfig, fps: float, body_model, rig) -> str:
     import dataclasses
 
-    d = {
-        k: v for k, v in dataclasses.asdict(config).items() if k not in ("keypoints", "max_batch_frames", "cpu_threads")
-    }
+    d = {k: v for k, v in dataclasses.asdict(config).items() if k not in _RUN_ONLY}
     return repr(sorted(d.items())) + f"|fps={fps}|body_model={body_model}|rig={rig}"
 
 
@@ -971,7 +982,8 @@ def retarget_stream(
     match. At the end the shards are merged into ``out`` member by member (one shard's field in
     memory at a time) and the parts folder is removed. A tqdm bar shows clips and frames/s.
     ``workers`` processes load clips and build their targets ahead of the solver (default:
-    :func:`loader_workers`; 0: in this process).
+    :func:`loader_workers`; 0: in this process, in one thread beside the solver unless
+    ``config.loader_thread`` is off). On the CPU, batches hold at most ``config.cpu_stream_batch_frames``.
 
     Raises:
         ValueError: empty ``paths``, a bad body model / rig file, or a manifest written with other
@@ -1008,7 +1020,7 @@ def retarget_stream(
     todo = [Path(p) for p in paths if str(p) not in seen]
 
     def save_manifest():
-        write_text_atomic(mpath, json.dumps(manifest, indent=1) + "\n")
+        write_text_atomic(mpath, json.dumps(manifest) + "\n")  # one line: the C encoder (indent is pure Python)
 
     from warploco.warp_setup import resolve_device
 
@@ -1030,7 +1042,7 @@ def retarget_stream(
             n = len(manifest["shards"])
             shard = work / f"shard_{n:05d}.npz"
             if res.library is not None:
-                res.save(shard)
+                res.save(shard, indent=None)  # a shard's report is read back, not by people
                 manifest["shards"].append(shard.name)
             failed_now += res.report["skipped"]
             frames_done += res.report["timing"]["frames"]
@@ -1046,12 +1058,18 @@ def retarget_stream(
     _, robot_rest, _ = _solver_model(config.keypoints, str(device))
     args = (amass_root, body_model, fps, rig, robot_rest, config)
     workers = loader_workers(config, device) if workers is None else workers
+    batch_limit = config.max_batch_frames
+    if str(device).startswith("cpu"):
+        batch_limit = min(batch_limit, config.cpu_stream_batch_frames)
     pool = None
     if workers > 0 and len(todo) > 1:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
         pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+    elif config.loader_thread and len(todo) > 1:
+        pool = ThreadPoolExecutor(max_workers=1)  # overlaps the loading with the solver's kernels
+        workers = 1
 
     def loaded():
         """(path, ("ok", clip) | ("error", msg)) in order; at most max(64 per worker, 256) clips are
@@ -1082,7 +1100,7 @@ def retarget_stream(
                 failed_now.append({"source": str(p), "error": item})
                 load_failed += 1
                 continue
-            if batch and batch_frames + item.motion.num_frames > config.max_batch_frames:
+            if batch and batch_frames + item.motion.num_frames > batch_limit:
                 flush()
             batch.append(item)
             batch_paths.append(p)
