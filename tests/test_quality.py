@@ -216,3 +216,15 @@ def test_stance_hysteresis_keeps_a_fast_contact_whole():
     assert not quality.stance_mask(creep, FPS).any()
     np.testing.assert_array_equal(quality.hysteresis(np.array([[0], [1], [0], [0]]), np.array([[1], [1], [1], [0]])),
                                   [[1], [1], [1], [0]])  # fmt: skip
+
+
+def test_running_min_equals_the_sliding_window_min(rng):
+    """The two-pass block running minimum (floor_level's) against NumPy's sliding-window view, with inf
+    entries (floor_level's non-slow frames), windows of 1 row, of the whole array, and in between."""
+    for n, w in ((5, 5), (6, 5), (101, 101), (300, 101), (301, 3), (40, 1)):
+        x = rng.normal(size=(n, 2))
+        x[rng.random(x.shape) < 0.3] = np.inf
+        want = np.lib.stride_tricks.sliding_window_view(x, w, axis=0).min(axis=-1)
+        np.testing.assert_array_equal(quality.running_min(x, w), want)
+    with pytest.raises(ValueError, match="fewer than the window"):
+        quality.running_min(np.zeros((3, 1)), 4)

@@ -163,10 +163,25 @@ def floor_level(z: np.ndarray, slow: np.ndarray, fps: float, *, window: float = 
     """
     big = np.where(slow, z, np.inf)
     r = max(int(round(window * fps)), 1)
-    pad = np.pad(big, ((r, r), (0, 0)), mode="edge")
-    low = np.lib.stride_tricks.sliding_window_view(pad, 2 * r + 1, axis=0).min(axis=-1)
+    low = running_min(np.pad(big, ((r, r), (0, 0)), mode="edge"), 2 * r + 1)
     low = np.where(np.isfinite(low), low, z.min(axis=0, keepdims=True))
     return np.minimum(low, z)
+
+
+def running_min(x: np.ndarray, width: int) -> np.ndarray:
+    """Minimum of every window of ``width`` consecutive rows of ``x`` (N, F): row i of the result
+    (N - width + 1, F) is ``x[i : i + width].min(axis=0)``. Van Herk / Gil-Werman: prefix and suffix
+    minima within blocks of ``width`` rows, two passes whatever the width (the sliding-window view's
+    ``min`` costs ``width`` comparisons per row)."""
+    n, f = x.shape
+    out = n - width + 1
+    if out < 1:
+        raise ValueError(f"running_min: {n} rows, fewer than the window of {width}")
+    blocks = -(-n // width)
+    pad = np.concatenate([x, np.full((blocks * width - n, f), np.inf)]).reshape(blocks, width, f)
+    pre = np.minimum.accumulate(pad, axis=1).reshape(-1, f)
+    suf = np.minimum.accumulate(pad[:, ::-1], axis=1)[:, ::-1].reshape(-1, f)
+    return np.minimum(suf[:out], pre[width - 1 : width - 1 + out])
 
 
 def foot_skate(foot_pos: np.ndarray, fps: float, stance: np.ndarray) -> float:

@@ -48,6 +48,7 @@ Pipeline, batched over every frame of every clip at once:
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import time
@@ -318,17 +319,21 @@ def build_targets(
     pelvis_path[:, 2] = scale * pelvis[:, 2]  # ... and about the floor
     tgt = np.zeros((n, len(kps), 3))
     human = np.full((n, len(kps), 3), np.nan)
-    for i, k in enumerate(kps):
-        if k.human is not None:
-            human[:, i] = pelvis_path + scale * (motion.joint_pos[:, JOINT_INDEX[k.human]] - pelvis)
-        if k.parent is None:
-            tgt[:, i] = pelvis_path
-            continue
-        p = index[k.parent]
+    with_human = [i for i, k in enumerate(kps) if k.human is not None]
+    joints = [JOINT_INDEX[kps[i].human] for i in with_human]
+    human[:, with_human] = pelvis_path[:, None] + scale * (motion.joint_pos[:, joints] - pelvis[:, None])
+    parent = [-1 if k.parent is None else index[k.parent] for k in kps]
+    for i, (k, p) in enumerate(zip(kps, parent, strict=True)):
         if p >= i:
             raise ValueError(f"key point {k.name!r}: parent {k.parent!r} must come earlier in the list")
-        bone_smpl = SMPL_TO_ROBOT.T @ (robot_rest[i] - robot_rest[p])  # robot rest bone, SMPL frame
-        tgt[:, i] = tgt[:, p] + _rotate(jrot[:, JOINT_INDEX[k.frame]], bone_smpl)
+    hung = [i for i, p in enumerate(parent) if p >= 0]
+    bones = (robot_rest[hung] - robot_rest[[parent[i] for i in hung]]) @ SMPL_TO_ROBOT  # robot rest bones, SMPL frame
+    offsets = _rotate(jrot[:, [JOINT_INDEX[kps[i].frame] for i in hung]], bones)  # (T, len(hung), 3), all at once
+    for i, p in enumerate(parent):
+        if p < 0:
+            tgt[:, i] = pelvis_path
+    for c, i in enumerate(hung):  # parents come first: each key point hangs from its parent's target
+        tgt[:, i] = tgt[:, parent[i]] + offsets[:, c]
     weights = np.tile(np.array([k.weight for k in kps], dtype=np.float64), (n, 1))
 
     # Contacts from the source's balls of the feet; ground the stance balls, lock them.
@@ -429,8 +434,14 @@ def foot_pitch_offset(motion: HumanMotion, side: str, stance: np.ndarray, limit:
         return np.arctan2(-v[..., 2], np.linalg.norm(v[..., :2], axis=-1))
 
     bone = motion.joint_pos[stance, b] - motion.joint_pos[stance, a]
+    return float(np.clip(np.median(elevation(bone)) - elevation(_rest_foot_bone(side)), -limit, limit))
+
+
+@functools.cache
+def _rest_foot_bone(side: str) -> np.ndarray:
+    """Ankle -> ball of the foot of the neutral SMPL rest pose (robot-like frame) [m]."""
     r = rest_pose_positions(Skeleton.neutral())
-    return float(np.clip(np.median(elevation(bone)) - elevation(r[b] - r[a]), -limit, limit))
+    return r[JOINT_INDEX[f"{side}_foot"]] - r[JOINT_INDEX[f"{side}_ankle"]]
 
 
 def _interp_gaps(x: np.ndarray, known: np.ndarray) -> np.ndarray:
@@ -440,10 +451,11 @@ def _interp_gaps(x: np.ndarray, known: np.ndarray) -> np.ndarray:
 
 
 def _rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """``rotations.quat_rotate`` of one vector ``v`` (3,) by quaternions ``q`` (T, 4) (w, x, y, z), with
-    the cross products written out (np.cross's per-call overhead dominated the target building)."""
-    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    vx, vy, vz = v
+    """``rotations.quat_rotate`` of vectors ``v`` (..., 3) by quaternions ``q`` (..., 4) (w, x, y, z),
+    broadcast (e.g. q (T, 4) and one v (3,), or q (T, K, 4) and v (K, 3)), with the cross products
+    written out (np.cross's per-call overhead dominated the target building)."""
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    vx, vy, vz = v[..., 0], v[..., 1], v[..., 2]
     tx, ty, tz = 2.0 * (y * vz - z * vy), 2.0 * (z * vx - x * vz), 2.0 * (x * vy - y * vx)  # t = 2 u x v
     return np.stack(
         [vx + w * tx + (y * tz - z * ty), vy + w * ty + (z * tx - x * tz), vz + w * tz + (x * ty - y * tx)], axis=-1
