@@ -105,7 +105,7 @@ def test_pretraining_through_the_dynamics_beats_extrapolation_on_heldout_clips()
     gradient; DAgger adds corrective pairs. (Across unrelated motions, small_library's random phases per
     clip, the tiny actor does not generalise: that is measured on the real library, not asserted here.)"""
     lib = family_library()
-    cfg = P.PretrainCfg(epochs=25, batch_size=64, holdout_clips=("c1",), noise_copies=1)
+    cfg = P.PretrainCfg(epochs=25, batch_size=64, holdout_clips=("c1",), noise_copies=1, relinearise_epochs=3)
     res = D.pretrain(lib, cfg, D.DaggerCfg(rounds=1, num_envs=2, horizon_s=0.1, epochs=1), progress=False)
     table = {r["predictor"]: r for r in res.loss_table}
     assert set(D.P.BASELINES) | {"expert", "actor (reference pairs)", "actor (+ corrective DAgger)"} == set(table)
@@ -113,7 +113,9 @@ def test_pretraining_through_the_dynamics_beats_extrapolation_on_heldout_clips()
     assert held["actor (reference pairs)"] < held["extrapolate"], held
     assert held["actor (reference pairs)"] < min(held[b] for b in D.P.BASELINES), held
     ref = [h for h in res.log.history if h["stage"] == "reference"]
-    assert ref[-1]["train"]["total"] < 0.5 * ref[0]["train"]["total"]
+    assert ref[-1]["train"]["total"] < 0.8 * ref[0]["train"]["total"]  # from the extrapolate start
+    assert [h["expansion"] for h in ref][-1] == cfg.relinearise_rounds
+    assert table["actor (reference pairs)"]["train"]["total"] < 0.8 * table["extrapolate"]["train"]["total"]
     (rnd,) = res.rounds
     assert rnd["pairs_added"] > 0 and rnd["pairs_total"] == res.num_reference_pairs + rnd["pairs_added"]
     # The root term of eq. 1 moves the actor: its gradient is not zero.
@@ -125,6 +127,81 @@ def test_pretraining_through_the_dynamics_beats_extrapolation_on_heldout_clips()
     terms["r"].backward()
     g = sum(float(p.grad.abs().sum()) for p in actor.parameters() if p.grad is not None)
     assert g > 0.0
+
+
+@pytest.fixture(scope="module")
+def cmu_lib():
+    """The two committed CMU BVH clips (real motion capture), retargeted on the CPU (a few seconds)."""
+    from warploco.imitation import default_set, retarget
+
+    return retarget.retarget_files(default_set.default_clip_files(), device="cpu", strict=True).library
+
+
+def test_pretraining_beats_extrapolation_on_a_heldout_real_clip(cmu_lib):
+    """Real motion on both sides: train on CMU 131_01 (start, walk, stop), hold out CMU 02_01 (a walk). The exact
+    MuJoCo eq. 1 loss of the new pretraining (start as q_t + dt qd_t, eq. 1 through the step, relinearised)
+    beats q_t + dt qd_t on the held-out clip; the previous recipe (random initialisation, lr 1e-3) with the
+    same budget does not. The 18-clip numbers: experiments/results/issue17_heldout_cpu.json."""
+    import dataclasses
+
+    from warploco.rl.config import PolicyCfg
+
+    env_cfg = EnvCfg()
+    cfg = P.PretrainCfg(epochs=10, relinearise_epochs=5, holdout_clips=("cmu_02_01_walk",), log_every=100)
+    pc = PolicyCfg(actor_hidden_dims=(64, 64))
+    labelled = D.label_library(cmu_lib, cfg, env_cfg=env_cfg)
+    assert labelled.heldout_clips == [cmu_lib.clip_names.index("cmu_02_01_walk")]
+    res = D.pretrain(cmu_lib, cfg, D.DaggerCfg(), env_cfg=env_cfg, policy_cfg=pc, progress=False, labelled=labelled)
+    table = {r["predictor"]: r for r in res.loss_table}
+    held = {k: v["heldout"]["total"] for k, v in table.items()}
+    assert held["actor (reference pairs)"] < held["extrapolate"], held
+    assert held["actor (reference pairs)"] < min(held[b] for b in ("zero_action", "copy", "extrapolate")), held
+    assert table["actor (reference pairs)"]["train"]["total"] < 0.8 * table["extrapolate"]["train"]["total"]
+    old = dataclasses.replace(cfg, init="random", learning_rate=1e-3, lr_schedule="constant", relinearise_rounds=0,
+                              anchor_decay=0.0)  # fmt: skip
+    res0 = D.pretrain(cmu_lib, old, D.DaggerCfg(), env_cfg=env_cfg, policy_cfg=pc, progress=False, labelled=labelled)
+    held0 = {r["predictor"]: r["heldout"]["total"] for r in res0.loss_table}
+    assert held0["actor (reference pairs)"] > held["extrapolate"], held0
+
+
+def test_extrapolate_initialisation_is_exact_and_stays_an_rsl_rl_actor(tmp_path):
+    """init_extrapolate makes the MLPModel output q* = q_t + dt qd_t for any state (far outside the
+    normaliser's data too), and the checkpoint loads into the same network (``warploco train --init``)."""
+    env_cfg = EnvCfg()
+    actor = P.build_actor()
+    g = torch.Generator().manual_seed(0)
+    P.set_normalizer(actor, torch.randn(64, k_obs.POLICY_OBS_DIM, generator=g) * 0.1, 0.05)
+    P.initialise(actor, P.PretrainCfg(), env_cfg)
+    obs = torch.randn(256, k_obs.POLICY_OBS_DIM, generator=g) * 3.0  # 30 normaliser stds
+    jp, jv = k_obs.POLICY_SLICES["joint_pos"], k_obs.POLICY_SLICES["joint_vel"]
+    obs[:, jp] = torch.rand(256, 19, generator=g) * 3.0 - 1.5  # +-1.5 rad from the default pose
+    obs[:, jv] = torch.rand(256, 19, generator=g) - 0.5  # +-10 rad/s (x 0.05)
+    oc = env_cfg.observations
+    want = (obs[:, jp] / oc.joint_pos_scale + env_cfg.policy_dt * obs[:, jv] / oc.joint_vel_scale) / 0.25
+    with torch.no_grad():
+        torch.testing.assert_close(P.act(actor, obs), want, rtol=0, atol=1e-4)
+    path = P.save_actor(tmp_path / "a.pt", actor, policy_cfg=D.PolicyCfg(), env_cfg=env_cfg, meta={})
+    with torch.no_grad():
+        torch.testing.assert_close(P.act(P.actor_from_checkpoint(P.load_actor_checkpoint(path)), obs), want,
+                                   rtol=0, atol=1e-4)  # fmt: skip
+    with pytest.raises(ValueError, match="init: expected one of"):
+        P.initialise(actor, P.PretrainCfg(init="copy"), env_cfg)
+
+
+def test_relinearise_makes_the_linear_step_exact_at_the_actor(lib, lab):
+    """After relinearise the linearised eq. 1 at the actor's targets equals the exact MuJoCo eq. 1 (before,
+    the expansion was at the dynamics label and the two differ)."""
+    cfg = P.PretrainCfg()
+    s, _ = P.reference_samples(lib, [0], env_cfg=EnvCfg(), cfg=cfg, labeller=lab)
+    actor = P.build_actor()
+    P.set_normalizer(actor, s.obs, cfg.normalizer_min_std)
+    P.initialise(actor, cfg, EnvCfg())
+    fk = TorchFk(device="cpu")
+    exact = P.exact_loss(s, P.actor_targets(actor, s, 0.25), lab, cfg)["total"]
+    before = P.evaluate(actor, s, fk, cfg, 0.25)["total"]
+    after = P.evaluate(actor, P.relinearise(actor, s, lab, 0.25), fk, cfg, 0.25)["total"]
+    assert after == pytest.approx(exact, rel=1e-3)
+    assert abs(before - exact) > 10 * abs(after - exact)
 
 
 def test_checkpoint_round_trip(tmp_path):

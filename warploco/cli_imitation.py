@@ -15,7 +15,7 @@ def pretrain(
     device: str | None = None,
     epochs: int = 60,
     batch_size: int = 512,
-    learning_rate: float = 1.0e-3,
+    learning_rate: float = 1.0e-4,
     holdout: list[str] = [],  # noqa: B006 (tyro default)
     dagger_envs: int = 64,
     dagger_epochs: int = 20,
@@ -25,7 +25,7 @@ def pretrain(
     seed: int = 0,
     progress: bool = True,
     preset: str = "paper",
-    noise_copies: int = 2,
+    noise_copies: int = 0,
 ) -> None:
     """Pretrain the actor on a motion library with eq. 1 on the state the action produces (the policy step
     differentiated through C MuJoCo, linearised around dynamics labels), optionally with DAgger rounds
@@ -38,7 +38,7 @@ def pretrain(
         device: `cpu`, `cuda:0`, ... (default: CUDA when present, else CPU).
         epochs: Epochs over the reference pairs.
         batch_size: Pairs per optimiser step.
-        learning_rate: Adam learning rate.
+        learning_rate: Peak Adam learning rate (cosine schedule; the actor starts as q_t + dt qd_t).
         holdout: Clip names kept out of training (default: a seeded 20 % of the clips).
         dagger_envs: Parallel envs per DAgger round.
         dagger_epochs: Retraining epochs after each DAgger round.
@@ -49,7 +49,8 @@ def pretrain(
         progress: Show progress bars.
         preset: Training preset whose actor network and observation/action settings the actor must
             match (`warploco train --preset P --init actor.pt`).
-        noise_copies: Perturbed copies of every training reference state, labelled by the corrective expert.
+        noise_copies: Perturbed copies of every training reference state, labelled by the corrective expert
+            (default 0: they raise the held-out eq. 1 loss, experiments/results/issue17_heldout_cpu.json).
     """
     from warploco.imitation import closed_loop
     from warploco.imitation import dagger as _dagger

@@ -375,6 +375,36 @@ class PretrainResult:
     wall_s: float = 0.0
 
 
+@dataclass
+class Labelled:
+    """The labelled pairs of :func:`label_library`."""
+
+    data: P.Samples
+    """Training pairs: the reference pairs first, then ``noise_copies`` perturbed copies."""
+    heldout: P.Samples
+    labels: object
+    """:class:`~warploco.imitation.diffsim.ExpertResult` of the unperturbed training pairs."""
+    train_clips: list[int]
+    heldout_clips: list[int]
+    pairs_per_s: float
+
+
+def label_library(
+    lib: MotionLibrary, cfg: P.PretrainCfg, *, env_cfg: EnvCfg, labeller: P.Labeller | None = None, device: str = "cpu"
+) -> Labelled:
+    """Dynamics-labelled reference pairs of the training clips (with ``cfg.noise_copies``) and of the
+    held-out clips (:func:`~warploco.imitation.pretrain.reference_samples`, split by ``cfg``)."""
+    train_clips, held = P.split_clips(lib, cfg)
+    lab = labeller or P.Labeller.make(env_cfg)
+    tl = time.perf_counter()
+    data, lab_train = P.reference_samples(
+        lib, train_clips, env_cfg=env_cfg, cfg=cfg, labeller=lab, device=device, noise_copies=cfg.noise_copies
+    )
+    heldout, _ = P.reference_samples(lib, held, env_cfg=env_cfg, cfg=cfg, labeller=lab, device=device)
+    rate = (len(data) + len(heldout)) / max(time.perf_counter() - tl, 1e-9)
+    return Labelled(data, heldout, lab_train, train_clips, held, rate)
+
+
 def pretrain(
     lib: MotionLibrary,
     cfg: P.PretrainCfg | None = None,
@@ -384,9 +414,12 @@ def pretrain(
     policy_cfg: PolicyCfg | None = None,
     device: str = "cpu",
     progress: bool = True,
+    labelled: Labelled | None = None,
 ) -> PretrainResult:
     """Eq. 1 through the dynamics on the library's reference pairs (training clips), then
-    ``dagger.rounds`` DAgger rounds with the corrective expert."""
+    ``dagger.rounds`` DAgger rounds with the corrective expert. ``labelled``: the pairs of
+    :func:`label_library` for the same library, split and ``cfg`` labelling fields, to train several
+    configurations on one set of labels (the labels are the slow part on a CPU)."""
     cfg = cfg or P.PretrainCfg()
     dagger = dagger or DaggerCfg()
     env_cfg = env_cfg or EnvCfg()
@@ -396,23 +429,24 @@ def pretrain(
     torch.manual_seed(cfg.seed)
     train_clips, held = P.split_clips(lib, cfg)
     lab = P.Labeller.make(env_cfg)
-    tl = time.perf_counter()
-    data, lab_train = P.reference_samples(
-        lib, train_clips, env_cfg=env_cfg, cfg=cfg, labeller=lab, device=device, noise_copies=cfg.noise_copies
-    )
-    heldout, _ = P.reference_samples(lib, held, env_cfg=env_cfg, cfg=cfg, labeller=lab, device=device)
-    label_rate = (len(data) + len(heldout)) / max(time.perf_counter() - tl, 1e-9)
+    if labelled is None:
+        labelled = label_library(lib, cfg, env_cfg=env_cfg, labeller=lab, device=device)
+    elif labelled.train_clips != train_clips or labelled.heldout_clips != held:
+        raise ValueError("pretrain: the labelled pairs were made for another train / held-out split")
+    data, heldout, lab_train, label_rate = labelled.data, labelled.heldout, labelled.labels, labelled.pairs_per_s
     log.info("%d reference pairs from %d training clips, %d held-out pairs from %s (labels: %.0f pairs/s)",
              len(data), len(train_clips), len(heldout), [lib.clip_names[c] for c in held] or "no clip",
              label_rate)  # fmt: skip
     tdev = P.torch_device(device)
     actor = P.build_actor(policy_cfg, device=tdev)
     P.set_normalizer(actor, data.obs, cfg.normalizer_min_std)
+    P.initialise(actor, cfg, env_cfg)  # default: start as the extrapolate predictor, exactly
     from warploco.imitation.fk_torch import TorchFk
 
     fk = TorchFk(device=device)
     scale = env_cfg.control.action_scale
-    tlog = P.train(actor, data, heldout, fk, cfg, action_scale=scale, epochs=cfg.epochs, progress=progress)
+    ref_data = data.subset(torch.arange(len(lab_train.loss), device=data.obs.device))  # unperturbed, labelled
+    tlog, data = P.fit(actor, data, heldout, fk, cfg, lab, action_scale=scale, epochs=cfg.epochs, progress=progress)
     res_ = lab_train.root_residual
     result = PretrainResult(
         actor=actor,
@@ -430,7 +464,6 @@ def pretrain(
         },
         label_pairs_per_s=label_rate,
     )
-    ref_data = data.subset(torch.arange(len(lab_train.loss), device=data.obs.device))  # unperturbed pairs
     if dagger.rounds > 0:
         roll = ReferenceRollout(lib, dagger.num_envs, device, env_cfg=env_cfg, goal_lookahead=cfg.goal_lookahead)
         rng = np.random.default_rng(dagger.seed)
@@ -453,8 +486,8 @@ def pretrain(
             }
             result.rounds.append(stats)
             log.info("DAgger round %d: %s", r + 1, ", ".join(f"{k} {v:.4g}" for k, v in stats.items()))
-            P.train(actor, data, heldout, fk, rcfg, action_scale=scale, epochs=dagger.epochs, stage=f"dagger{r + 1}",
-                    log_out=tlog, progress=progress)  # fmt: skip
+            _, data = P.fit(actor, data, heldout, fk, rcfg, lab, action_scale=scale, epochs=dagger.epochs,
+                            stage=f"dagger{r + 1}", log_out=tlog, progress=progress)  # fmt: skip
     actors = {"actor (reference pairs)": result.actor_reference}
     if dagger.rounds > 0:
         actors["actor (+ corrective DAgger)"] = actor

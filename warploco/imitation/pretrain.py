@@ -83,7 +83,9 @@ class PretrainCfg:
     epochs: int = 60
     """Passes over the reference pairs."""
     batch_size: int = 512
-    learning_rate: float = 1.0e-3
+    learning_rate: float = 1.0e-4
+    """Peak Adam learning rate. The actor starts as the extrapolate predictor (``init``): a larger rate
+    (1e-3) wrecks that start in the first steps and ends worse on held-out clips (experiments/issue17_heldout.py)."""
     goal_lookahead: int = 5
     """Frames ahead (at the library's 50 Hz) from which the goal is taken."""
     holdout_clips: tuple[str, ...] = ()
@@ -94,15 +96,36 @@ class PretrainCfg:
     """Floor on the observation normaliser's standard deviation (observation units)."""
     expert_iterations: int = 1
     """Levenberg-Marquardt iterations of the dynamics labels (:func:`warploco.imitation.diffsim.expert_targets`)."""
-    noise_copies: int = 2
+    noise_copies: int = 0
     """Perturbed copies of every training reference state (joint angles + N(0, noise_q), joint velocities +
     N(0, noise_qd)), each labelled by the corrective expert from the perturbed state: the actor has to read
-    the state it is in (not the clip it is on) and learns to correct a drift before closed loop shows one."""
+    the state it is in (not the clip it is on) and learns to correct a drift before closed loop shows one.
+    Default 0: the observation holds no reference pose, so the drift a copy's label corrects is invisible to
+    the actor; on the real library 4 copies at 0.01 rad / 0.2 rad/s doubled the held-out eq. 1 loss
+    (experiments/results/issue17_heldout_cpu.json, ``noise_copies`` row)."""
     noise_q: float = 0.05
     """[rad]"""
     noise_qd: float = 0.5
     """[rad/s]"""
-    """Levenberg-Marquardt iterations of the dynamics labels (:func:`warploco.imitation.diffsim.expert_targets`)."""
+    init: str = "extrapolate"
+    """Starting point of the actor: ``"random"`` (rsl-rl's initialisation) or ``"extrapolate"``: the MLP's
+    weights are set (:func:`init_extrapolate`) so that it is exactly the parameter-free predictor
+    ``q* = q_t + dt qd_t`` on any state, and eq. 1 training only has to learn the correction."""
+    lr_schedule: str = "cosine"
+    """``"cosine"`` (``learning_rate`` down to ``min_learning_rate`` over each training stage) or ``"constant"``."""
+    min_learning_rate: float = 1.0e-5
+    relinearise_rounds: int = 2
+    """After the first ``epochs``: this many times, expand the step again around the actor's own PD targets
+    (:func:`relinearise`, MuJoCo's next state and Jacobian there) and train ``relinearise_epochs`` more, so that
+    the linearised eq. 1 is exact where the actor is, not only at the dynamics label (Gauss-Newton on the
+    exact loss)."""
+    relinearise_epochs: int = 20
+    anchor_decay: float = 30.0
+    """Decoupled weight decay towards the actor's weights at the start of each training stage (L2-SP): after
+    each Adam step every parameter moves ``lr * anchor_decay`` of the way back, so the correction learned on
+    top of the ``init`` predictor stays small where the training clips say little (0: off)."""
+    log_every: int = 1
+    """Evaluate and log the train / held-out losses every this many epochs (and after the last)."""
     seed: int = 0
 
     @property
@@ -256,7 +279,8 @@ class Samples:
     root_ref: torch.Tensor
     """Reference root orientation of the target frame (w, x, y, z). Shape: (N, 4)."""
     target0: torch.Tensor
-    """Dynamics label: the PD target the step is expanded around [rad]. Shape: (N, 19)."""
+    """PD target the step is expanded around [rad]: the dynamics label (:func:`label_states`), or the actor's
+    target after :func:`relinearise`. Shape: (N, 19)."""
     q_bar: torch.Tensor
     """MuJoCo's next joint angles at ``target0``. Shape: (N, 19)."""
     root_bar: torch.Tensor
@@ -516,6 +540,128 @@ class TrainLog:
     """Training pairs per second (forward + linearised step + FK + backward + optimiser step), wall clock."""
 
 
+def _cosine_lr(cfg: PretrainCfg, step: int, total: int) -> float:
+    if cfg.lr_schedule == "constant" or total <= 1:
+        return cfg.learning_rate
+    if cfg.lr_schedule != "cosine":
+        raise ValueError(f"lr_schedule: expected 'cosine' or 'constant', got {cfg.lr_schedule!r}")
+    c = 0.5 * (1.0 + np.cos(np.pi * min(step, total) / total))
+    return cfg.min_learning_rate + (cfg.learning_rate - cfg.min_learning_rate) * c
+
+
+INITS = ("random", "extrapolate")
+"""Starting points of the actor (:attr:`PretrainCfg.init`)."""
+
+
+def initialise(actor, cfg: PretrainCfg, env_cfg: EnvCfg) -> None:
+    """Apply :attr:`PretrainCfg.init` to an actor whose normaliser is set (:func:`set_normalizer`)."""
+    if cfg.init not in INITS:
+        raise ValueError(f"init: expected one of {INITS}, got {cfg.init!r}")
+    if cfg.init == "extrapolate":
+        init_extrapolate(actor, env_cfg.observations, policy_dt=env_cfg.policy_dt,
+                         action_scale=env_cfg.control.action_scale)  # fmt: skip
+
+
+def extrapolate_actions(samples: Samples, policy_dt: float, action_scale: float) -> torch.Tensor:
+    """The ``extrapolate`` predictor (``q* = q_t + dt qd_t``) as actions of the samples' states. (N, 19)."""
+    target = samples.qpos[:, 7:] + policy_dt * samples.qvel[:, 6:]
+    return (target - _default_joint_pos(samples.qpos.device)) / action_scale
+
+
+def _linear_activation_above_zero(act_module) -> bool:
+    return isinstance(act_module, (torch.nn.ELU, torch.nn.ReLU, torch.nn.LeakyReLU, torch.nn.CELU, torch.nn.SELU))
+
+
+@torch.no_grad()
+def init_extrapolate(
+    actor, obs_cfg: ObservationCfg, *, policy_dt: float, action_scale: float, gain: float = 0.1, bias: float = 2.0
+) -> None:
+    """Set the actor's weights so that it **is** the parameter-free ``extrapolate`` predictor
+    (``q* = q_t + dt qd_t``, read from the observation's joint angles and velocities), exactly and for any
+    state, with the rest of the network left free to learn a correction.
+
+    The actor keeps rsl-rl's ``MLPModel`` layout (``warploco train --init`` loads it unchanged). The first
+    ``19`` units of every hidden layer carry ``gain * a_extrap(obs) + bias``: the first layer computes that
+    affine function of the normalised observation; the next hidden layers pass those units on with an identity
+    block; ``bias`` keeps them positive, where ELU / ReLU are the identity (for ``|a| < bias / gain``, 20 action
+    units = 5 rad at the defaults); the output layer reads them back with ``1 / gain`` and its weights from the
+    other units are zero, so the network's output is the predictor at the start and eq. 1 training moves it
+    from there. The normaliser must be set first (:func:`set_normalizer`)."""
+    layers = [m for m in actor.mlp if isinstance(m, torch.nn.Linear)]
+    acts = [m for m in actor.mlp if not isinstance(m, torch.nn.Linear)]
+    na = robot.NUM_JOINTS
+    if any(l.out_features < na for l in layers[:-1]) or not all(_linear_activation_above_zero(m) for m in acts):
+        raise ValueError(
+            f"init_extrapolate: needs hidden layers of >= {na} units with ELU/ReLU-like activations, got {actor.mlp}"
+        )
+    norm = actor.obs_normalizer
+    first = layers[0]
+    dev, nin = first.weight.device, first.in_features
+    # The normaliser is affine: z = (obs - mean) / (std + eps), i.e. obs = z * (std + eps) + mean.
+    if hasattr(norm, "_mean"):
+        sd = (norm._std + norm.eps).reshape(-1).to(dev)
+        mu = norm._mean.reshape(-1).to(dev)
+    else:
+        sd, mu = torch.ones(nin, device=dev), torch.zeros(nin, device=dev)
+    # a = (obs_q / jps + dt obs_qd / jvs) / scale: G (19 x 72) on the raw observation.
+    g = torch.zeros(na, nin, device=dev)
+    jp, jv = k_obs.POLICY_SLICES["joint_pos"], k_obs.POLICY_SLICES["joint_vel"]
+    eye = torch.eye(na, device=dev)
+    g[:, jp] = eye / (obs_cfg.joint_pos_scale * action_scale)
+    g[:, jv] = eye * policy_dt / (obs_cfg.joint_vel_scale * action_scale)
+    first.weight[:na] = gain * g * sd[None]
+    first.bias[:na] = gain * (g @ mu) + bias
+    for lin in layers[1:-1]:
+        lin.weight[:na] = 0.0
+        lin.weight[:na, :na] = eye
+        lin.bias[:na] = 0.0
+        lin.weight[na:, :na] = 0.0  # the other units do not see the carried predictor (it is ~ bias, not data)
+    out = layers[-1]
+    out.weight.zero_()
+    out.weight[:, :na] = eye / gain
+    out.bias[:] = -bias / gain
+
+
+@torch.no_grad()
+def relinearise(actor, samples: Samples, lab: Labeller, action_scale: float, chunk: int = 4096) -> Samples:
+    """``samples`` with the step expanded around the actor's PD targets instead of their expansion point:
+    MuJoCo's next state there and its finite-difference Jacobian (:func:`~warploco.imitation.diffsim.linearise`,
+    the real step with contacts and the torque clamp). ``NonFiniteStep`` names the frame of an unstable one."""
+    if len(samples) == 0:
+        return samples
+    c = lambda x: x.cpu().double().numpy()  # noqa: E731
+    parts = []
+    for s in range(0, len(samples), chunk):
+        sub = samples.subset(torch.arange(s, min(s + chunk, len(samples)), device=samples.obs.device))
+        lin = DS.linearise(lab.dyn, c(sub.qpos), c(sub.qvel), actor_targets(actor, sub, action_scale),
+                           clip=c(sub.clip), frame=c(sub.frame))  # fmt: skip
+        parts.append(lin)
+
+    def t(f: str) -> torch.Tensor:
+        return torch.as_tensor(np.concatenate([getattr(p, f) for p in parts]), dtype=torch.float32,
+                               device=samples.obs.device)  # fmt: skip
+
+    return dataclasses.replace(samples, target0=t("target"), q_bar=t("q_next"), root_bar=t("root_next"), jac=t("jac"))
+
+
+def fit(
+    actor, train_set: Samples, heldout: Samples, fk, cfg: PretrainCfg, lab: Labeller, *, action_scale: float,
+    epochs: int, stage: str = "reference", log_out: TrainLog | None = None, progress: bool = True,
+) -> tuple[TrainLog, Samples]:  # fmt: skip
+    """:func:`train` for ``epochs``, then ``cfg.relinearise_rounds`` times :func:`relinearise` the training
+    pairs at the actor and :func:`train` ``cfg.relinearise_epochs`` more. Returns the log and the training
+    pairs as last expanded (held-out pairs keep their dynamics-label expansion: they are only evaluated)."""
+    out = train(actor, train_set, heldout, fk, cfg, action_scale=action_scale, epochs=epochs, stage=stage,
+                log_out=log_out, progress=progress)  # fmt: skip
+    done = epochs
+    for r in range(cfg.relinearise_rounds):
+        train_set = relinearise(actor, train_set, lab, action_scale)
+        train(actor, train_set, heldout, fk, cfg, action_scale=action_scale, epochs=cfg.relinearise_epochs,
+              stage=stage, log_out=out, progress=progress, first_epoch=done, expansion=r + 1)  # fmt: skip
+        done += cfg.relinearise_epochs
+    return out, train_set
+
+
 def train(
     actor,
     train_set: Samples,
@@ -528,8 +674,13 @@ def train(
     stage: str = "reference",
     log_out: TrainLog | None = None,
     progress: bool = True,
+    first_epoch: int = 0,
+    expansion: int = 0,
 ) -> TrainLog:
-    """Adam on eq. 1 (through the linearised step) over ``train_set``; logs train and held-out terms every epoch."""
+    """Adam on eq. 1 (through the linearised step) over ``train_set``, learning rate by ``cfg.lr_schedule``
+    over the call; logs train and held-out terms (linearised) every ``cfg.log_every`` epochs and after the
+    last, numbered from ``first_epoch``, with ``expansion`` (0: at the dynamics labels, k: after the k-th
+    :func:`relinearise`); the state before the first epoch is logged only when ``first_epoch == 0``."""
     from tqdm import tqdm
 
     out = log_out or TrainLog()
@@ -538,18 +689,24 @@ def train(
     actor.eval()  # no dropout / batch norm in the MLP; keeps the normaliser's statistics fixed
 
     def record(epoch: int) -> None:
-        row = {"stage": stage, "epoch": epoch, "train": evaluate(actor, train_set, fk, cfg, action_scale)}
+        row = {"stage": stage, "epoch": first_epoch + epoch, "expansion": expansion,
+               "train": evaluate(actor, train_set, fk, cfg, action_scale)}  # fmt: skip
         row["heldout"] = evaluate(actor, heldout, fk, cfg, action_scale)
         out.history.append(row)
         h = row["heldout"].get("total", float("nan"))
         t = row["train"]
         log.info(
             "%s epoch %3d  train %.5f (q %.5f e %.5f r %.5f)  held-out %.5f",
-            stage, epoch, t["total"], t["q"], t["e"], t["r"], h,
+            stage, first_epoch + epoch, t["total"], t["q"], t["e"], t["r"], h,
         )  # fmt: skip
 
-    record(0)
+    if first_epoch == 0:
+        record(0)
+    params = [p for p in actor.parameters() if p.requires_grad]
+    anchor = [p.detach().clone() for p in params] if cfg.anchor_decay > 0 else None
     n = len(train_set)
+    per_epoch = -(-n // cfg.batch_size)
+    total_steps, k = epochs * per_epoch, 0
     seen, wall = 0, 0.0
     bar = tqdm(range(1, epochs + 1), desc=f"pretrain ({stage})", disable=not progress, leave=False)
     for epoch in bar:
@@ -557,15 +714,23 @@ def train(
         t0 = time.perf_counter()
         for s in range(0, n, cfg.batch_size):
             batch = train_set.subset(perm[s : s + cfg.batch_size])
+            for g in opt.param_groups:
+                g["lr"] = _cosine_lr(cfg, k, total_steps)
+            k += 1
             loss, _ = imitation_loss(actor, batch, fk, cfg, action_scale)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
+            if anchor is not None:
+                with torch.no_grad():
+                    f = min(1.0, opt.param_groups[0]["lr"] * cfg.anchor_decay)
+                    torch._foreach_lerp_(params, anchor, f)
         if train_set.obs.is_cuda:
             torch.cuda.synchronize(train_set.obs.device)
         wall += time.perf_counter() - t0
         seen += n
-        record(epoch)
-        bar.set_postfix(train=f"{out.history[-1]['train']['total']:.4f}")
+        if epoch % max(1, cfg.log_every) == 0 or epoch == epochs:
+            record(epoch)
+            bar.set_postfix(train=f"{out.history[-1]['train']['total']:.4f}")
     out.samples_per_s = seen / wall if wall > 0 else 0.0
     return out
