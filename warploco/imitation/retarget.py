@@ -136,11 +136,12 @@ class RetargetConfig:
     """The first pass solves every ``first_pass_stride``-th frame (and each clip's last) from the
     default pose and interpolates the frames between; the second pass then solves every frame from
     that (smoothed) guess. 1: every frame."""
-    refine_iterations: int = 3
+    refine_iterations: int = 2
     """LM iterations of the second pass (warm-started from the smoothed first pass). With the first
-    pass on every 4th frame, (3, 2) refine / polish iterations give the per-clip report of (8, 4) on
-    the 4 real + 14 synthetic clips to 0.02 cm (key points) and 5 rad/s^3 (joint jerk) in about
-    half the CPU seconds (issue 21; most frames converge in a few steps from the smoothed guess)."""
+    pass on every 4th frame and the jerk-penalised fit, (2, 2) refine / polish iterations give the
+    per-clip report of (8, 4) on the 4 real + 14 synthetic clips to 0.032 cm (key points), 9.4 rad/s^3
+    (joint jerk at 30 Hz) and 0.012 m/s (near-floor skate), against 0.026 cm, 9.0 and 0.009 for (3, 2)
+    (issue 21; most frames converge in a few steps from the smoothed guess)."""
     reg_default: float = 1.0e-4
     """First pass: pull toward the default pose [1/rad^2] (resolves redundancy, e.g. a straight arm's yaw)."""
     reg_smooth: float = 1.0e-2
