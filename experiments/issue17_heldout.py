@@ -35,7 +35,6 @@ import argparse
 import dataclasses
 import json
 import logging
-import shutil
 import subprocess
 import sys
 import tempfile
@@ -56,20 +55,36 @@ HELDOUT = (
 )
 
 
+def synthetic_specs():
+    """The 14 synthetic clips of the library (``experiments/retarget_bench.py``'s first 14, seed 0): a stooped
+    walk (trunk pitched 45 deg), a fast walk, then the default specs."""
+    import math
+
+    from warploco.imitation import synthetic
+
+    extra = (
+        synthetic.ClipSpec("stooped_walk", 6.0, speed=0.8, trunk_pitch=math.pi / 4),
+        synthetic.ClipSpec("walk_1p8", 5.0, speed=1.8),
+    )
+    return (*extra, *synthetic.CLIP_SPECS)
+
+
 def build_library(out: Path, *, smoke: bool) -> Path:
-    """Retarget synthetic (seed 0) + CMU BVH + AMASS samples (``smoke``: the two CMU clips only)."""
+    """Retarget the committed CMU BVH clips + the AMASS samples + the synthetic clips (``smoke``: the two CMU
+    clips only) in one batch on the CPU, as ``experiments/retarget_bench.py --clips 18`` does."""
     from warploco.imitation import default_set, retarget, synthetic
 
-    cmu = default_set.default_clip_files()
+    files = list(default_set.default_clip_files())
     with tempfile.TemporaryDirectory(prefix="i17_") as tmp:
-        files = list(cmu)
         if not smoke:
-            amass = sorted(AMASS.glob("*.npz"))
+            amass = sorted(AMASS.glob("*_poses.npz"))
             if not amass:
-                raise FileNotFoundError(f"no AMASS samples (*.npz) in {AMASS}")
-            for f in amass:  # clip names relative to the root: "bounce_armswing_poses", ...
-                shutil.copy(f, Path(tmp) / f.name)
-            files += [Path(tmp) / f.name for f in amass] + synthetic.generate_clips(Path(tmp), seed=0)
+                raise FileNotFoundError(f"no AMASS samples (*_poses.npz) in {AMASS}")
+            files += amass
+            for spec in synthetic_specs():
+                path = Path(tmp) / "Synthetic" / f"{spec.name}_s0_poses.npz"
+                synthetic.write_clip(path, *synthetic.synthesize(spec, seed=0))
+                files.append(path)
         res = retarget.retarget_files(files, amass_root=Path(tmp), device="cpu", strict=True)
     res.library.save(out)
     return out

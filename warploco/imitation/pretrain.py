@@ -119,7 +119,8 @@ class PretrainCfg:
     (:func:`relinearise`, MuJoCo's next state and Jacobian there) and train ``relinearise_epochs`` more, so that
     the linearised eq. 1 is exact where the actor is, not only at the dynamics label (Gauss-Newton on the
     exact loss)."""
-    relinearise_epochs: int = 20
+    relinearise_epochs: int | None = None
+    """Epochs after each relinearisation (None: a third of the stage's epochs, at least 1; 20 for ``epochs``)."""
     anchor_decay: float = 30.0
     """Decoupled weight decay towards the actor's weights at the start of each training stage (L2-SP): after
     each Adam step every parameter moves ``lr * anchor_decay`` of the way back, so the correction learned on
@@ -649,16 +650,18 @@ def fit(
     epochs: int, stage: str = "reference", log_out: TrainLog | None = None, progress: bool = True,
 ) -> tuple[TrainLog, Samples]:  # fmt: skip
     """:func:`train` for ``epochs``, then ``cfg.relinearise_rounds`` times :func:`relinearise` the training
-    pairs at the actor and :func:`train` ``cfg.relinearise_epochs`` more. Returns the log and the training
-    pairs as last expanded (held-out pairs keep their dynamics-label expansion: they are only evaluated)."""
+    pairs at the actor and :func:`train` ``cfg.relinearise_epochs`` (default ``epochs // 3``) more. Returns the
+    log and the training pairs as last expanded (held-out pairs keep their dynamics-label expansion: they are
+    only evaluated)."""
     out = train(actor, train_set, heldout, fk, cfg, action_scale=action_scale, epochs=epochs, stage=stage,
                 log_out=log_out, progress=progress)  # fmt: skip
     done = epochs
+    more = cfg.relinearise_epochs if cfg.relinearise_epochs is not None else max(1, epochs // 3)
     for r in range(cfg.relinearise_rounds):
         train_set = relinearise(actor, train_set, lab, action_scale)
-        train(actor, train_set, heldout, fk, cfg, action_scale=action_scale, epochs=cfg.relinearise_epochs,
+        train(actor, train_set, heldout, fk, cfg, action_scale=action_scale, epochs=more,
               stage=stage, log_out=out, progress=progress, first_epoch=done, expansion=r + 1)  # fmt: skip
-        done += cfg.relinearise_epochs
+        done += more
     return out, train_set
 
 
