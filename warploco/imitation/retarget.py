@@ -142,6 +142,10 @@ class RetargetConfig:
     per-clip report of (8, 4) on the 4 real + 14 synthetic clips to 0.032 cm (key points), 9.4 rad/s^3
     (joint jerk at 30 Hz) and 0.012 m/s (near-floor skate), against 0.026 cm, 9.0 and 0.009 for (3, 2)
     (issue 21; most frames converge in a few steps from the smoothed guess)."""
+    ik_rtol: float = 1.0e-4
+    """A frame's LM iterations stop once a step lowers its cost by less than this (relative;
+    :meth:`warploco.kernels.ik.PointIK.solve`): 1e-4 gives the report of 1e-5 to < 0.001 cm and
+    0.1 rad/s^3 on the 18-clip set with ~12 % less IK time (the float32 cost barely moves below it)."""
     reg_default: float = 1.0e-4
     """First pass: pull toward the default pose [1/rad^2] (resolves redundancy, e.g. a straight arm's yaw)."""
     reg_smooth: float = 1.0e-2
@@ -509,7 +513,7 @@ def _prepare(motion: HumanMotion, skeleton: Skeleton, robot_rest: np.ndarray, co
     return _Clip(motion, scale, build_targets(motion, robot_rest, scale, config))
 
 
-def _solve(solver, arrays: dict, init: tuple, qref: np.ndarray, reg: np.ndarray, iterations: int):
+def _solve(solver, arrays: dict, init: tuple, qref: np.ndarray, reg: np.ndarray, iterations: int, rtol: float):
     import warp as wp
 
     dev = solver.model.device
@@ -518,7 +522,7 @@ def _solve(solver, arrays: dict, init: tuple, qref: np.ndarray, reg: np.ndarray,
     solver.cand.joint_q.assign(wp.array(init[2].astype(np.float32), device=dev))
     cur = solver.solve(
         arrays["targets"], arrays["weights"], wp.array(qref.astype(np.float32), device=dev),
-        wp.array(reg.astype(np.float32), device=dev), iterations=iterations,
+        wp.array(reg.astype(np.float32), device=dev), iterations=iterations, rtol=rtol,
     )  # fmt: skip
     return (
         cur.root_pos.numpy().astype(np.float64),
@@ -552,7 +556,7 @@ def _retarget_batch(clips: list[_Clip], model, geoms: quality.RobotGeoms, config
     reg0 = np.full(model.njoint, config.reg_default)
     stride = max(int(config.first_pass_stride), 1)
     if stride == 1:
-        rp, rq, q = _solve(solver, arrays, (tgt[:, 0], rq0, qdef), qdef, reg0, config.iterations)
+        rp, rq, q = _solve(solver, arrays, (tgt[:, 0], rq0, qdef), qdef, reg0, config.iterations, config.ik_rtol)
     else:  # the first pass on every stride-th frame (and each clip's last), interpolated in between
         keys = [np.unique(np.r_[np.arange(s.start, s.stop, stride), s.stop - 1]) for s in sl]
         k = np.concatenate(keys)
@@ -561,7 +565,7 @@ def _retarget_batch(clips: list[_Clip], model, geoms: quality.RobotGeoms, config
             "weights": wp.array(wgt[k].astype(np.float32), device=dev),
         }
         rpk, rqk, qk = _solve(ik.PointIK(model, k.size), sub, (tgt[k, 0], rq0[k], qdef[k]), qdef[k], reg0,
-                              config.iterations)  # fmt: skip
+                              config.iterations, config.ik_rtol)  # fmt: skip
         rp, rq, q = np.empty((n, 3)), np.empty((n, 4)), np.empty((n, model.njoint))
         at = 0
         for s, kk in zip(sl, keys, strict=True):
@@ -589,7 +593,13 @@ def _retarget_batch(clips: list[_Clip], model, geoms: quality.RobotGeoms, config
         rq[s] = rot.quat_normalize(smooth(rot.quat_continuous(rq[s]), config.smooth_sigma))
         q[s] = np.clip(smooth(q[s], config.smooth_sigma), lo, hi)
     rp, rq, q = _solve(
-        solver, arrays, (rp, rq, q), q, np.full(model.njoint, config.reg_smooth), config.refine_iterations
+        solver,
+        arrays,
+        (rp, rq, q),
+        q,
+        np.full(model.njoint, config.reg_smooth),
+        config.refine_iterations,
+        config.ik_rtol,
     )
     for _ in range(config.polish_passes):  # the jerk term: smooth, then IK pulled toward the smooth path
         for s in sl:
@@ -597,7 +607,13 @@ def _retarget_batch(clips: list[_Clip], model, geoms: quality.RobotGeoms, config
             rq[s] = rot.quat_normalize(smooth(rot.quat_continuous(rq[s]), config.polish_sigma))
             q[s] = np.clip(smooth(q[s], config.polish_sigma), lo, hi)
         rp, rq, q = _solve(
-            solver, arrays, (rp, rq, q), q, np.full(model.njoint, config.polish_reg), config.polish_iterations
+            solver,
+            arrays,
+            (rp, rq, q),
+            q,
+            np.full(model.njoint, config.polish_reg),
+            config.polish_iterations,
+            config.ik_rtol,
         )
     if 0 < config.jerk_cutoff < clips[0].motion.fps / 2:  # the jerk term: a jerk-penalised least-squares fit
         for s in sl:
