@@ -47,33 +47,45 @@ def _ik_kernel(njoint: int, maxchain: int, nbody: int, npoint: int):
     def chol_solve(a: Any, b: Any, first: Any):
         # a = L L^T in place (lower triangle), then two triangular solves; returns a^-1 b. Envelope
         # (profile) Cholesky: row i of a, and so of L, is zero left of column first[i] (a leg's hinges
-        # couple only to that leg's and the root's unknowns), so those products are skipped.
+        # couple only to that leg's and the root's unknowns), so those products are skipped. The
+        # inner loops with bounds known only at run time are while loops: Warp's range() iterator
+        # (any sign of step) cost several times the multiply-add on the CPU.
         for j in range(ndof):
             fj = first[j]
             s = a[j, j]
-            for k in range(fj, j):
+            k = fj
+            while k < j:
                 s -= a[j, k] * a[j, k]
+                k += 1
             d = wp.sqrt(wp.max(s, 1.0e-12))
             a[j, j] = d
-            for i in range(j + 1, ndof):
+            i = j + 1
+            while i < ndof:
                 fi = first[i]
                 if fi <= j:
                     t = a[i, j]
-                    for k in range(wp.max(fi, fj), j):
+                    k = wp.max(fi, fj)
+                    while k < j:
                         t -= a[i, k] * a[j, k]
+                        k += 1
                     a[i, j] = t / d
+                i += 1
         x = b
         for i in range(ndof):
             s = x[i]
-            for k in range(first[i], i):
+            k = first[i]
+            while k < i:
                 s -= a[i, k] * x[k]
+                k += 1
             x[i] = s / a[i, i]
         for ii in range(ndof):
             i = ndof - 1 - ii
             s = x[i]
-            for k in range(i + 1, ndof):
+            k = i + 1
+            while k < ndof:
                 if first[k] <= i:
                     s -= a[k, i] * x[k]
+                k += 1
             x[i] = s / a[i, i]
         return x
 
@@ -115,7 +127,6 @@ def _ik_kernel(njoint: int, maxchain: int, nbody: int, npoint: int):
         cost_out: wp.array[float],
     ):
         w = wp.tid()
-        npoint = point_body.shape[0]
         # Candidate (starts at the initial guess) and accepted state, in thread-local memory.
         c_rp = root_pos_in[w]
         c_rq = root_quat_in[w]
@@ -238,7 +249,8 @@ def _ik_kernel(njoint: int, maxchain: int, nbody: int, npoint: int):
                             cols[n, 2] = cr[2]
                             n += 1
                         b = body_parent[b]
-                    for u in range(n):
+                    u = int(0)  # noqa: UP018 (while loops: cheaper than range() with run-time bounds)
+                    while u < n:
                         iu = ids[u]
                         wc = wk * wp.vec3(cols[u, 0], cols[u, 1], cols[u, 2])
                         g[iu] += wp.dot(wc, r)
@@ -248,12 +260,15 @@ def _ik_kernel(njoint: int, maxchain: int, nbody: int, npoint: int):
                             a[iu, njoint + i] += wc[i]
                             a[njoint + 3 + i, iu] += rc[i]
                             a[iu, njoint + 3 + i] += rc[i]
-                        for v in range(u + 1):
+                        v = int(0)  # noqa: UP018
+                        while v <= u:
                             iv = ids[v]
                             h = wp.dot(wc, wp.vec3(cols[v, 0], cols[v, 1], cols[v, 2]))
                             a[iu, iv] += h
                             if u != v:
                                 a[iv, iu] += h
+                            v += 1
+                        u += 1
             t0 = njoint  # root translation
             r0 = njoint + 3  # root rotation
             tr = s2[0, 0] + s2[1, 1] + s2[2, 2]
