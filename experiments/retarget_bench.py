@@ -239,6 +239,7 @@ def main(argv=None) -> int:
         "peak_gpu_mempool_mb": gpu_peak,
         "load": os.getloadavg(),
         "loader_workers": retarget.loader_workers(cfg, str(device)) if args.workers is None else args.workers,
+        "loader_thread": cfg.loader_thread,
         "cpus": os.cpu_count(),
     }
     keys = ("kp_err_mean", "jerk", "jerk_30hz", "skate_floor_mean", "skate_share_0p5", "skate_share_1p0")
