@@ -18,10 +18,10 @@ floor that sees the next reference frame), and actors trained on the same labels
 * ``random init``: the new schedule and relinearisation, but rsl-rl's random initialisation;
 * ``lr 1e-3``: the new pretraining at a 10x larger learning rate;
 * ``no relinearisation``: the new pretraining without :func:`warploco.imitation.pretrain.relinearise`;
-* ``no anchor decay``: the new pretraining with ``anchor_decay = 0``;
+* ``anchor decay 30``: the new pretraining with ``anchor_decay = 30`` (L2-SP towards the initial weights);
 * ``noise copies``: the new pretraining plus 4 perturbed copies of each state (0.01 rad, 0.2 rad/s);
 * ``new pretraining``: ``PretrainCfg()`` defaults (init = extrapolate, Adam 1e-4 cosine, 60 epochs, 2 x 20
-  epochs relinearised, anchor decay 30); with ``--dagger N`` also ``+ corrective DAgger``.
+  epochs relinearised, no anchor decay); with ``--dagger N`` also ``+ corrective DAgger``.
 
 One more parameter-free row, ``last_action``: the PD target of the observation's last action, which for a
 reference pair is the dynamics label of frame t - 1 (so it sees the expert's previous answer; an actor reads it).
@@ -137,7 +137,7 @@ def main() -> None:
         "actor: new pretraining but random init": dataclasses.replace(new, init="random"),
         "actor: new pretraining but lr 1e-3": dataclasses.replace(new, learning_rate=1e-3),
         "actor: new pretraining but no relinearisation": dataclasses.replace(new, relinearise_rounds=0),
-        "actor: new pretraining but no anchor decay": dataclasses.replace(new, anchor_decay=0.0),
+        "actor: new pretraining + anchor decay 30": dataclasses.replace(new, anchor_decay=30.0),
         f"actor: new pretraining + {1 if a.smoke else 4} noise copies (0.01 rad, 0.2 rad/s)": dataclasses.replace(
             new, noise_copies=1 if a.smoke else 4, noise_q=0.01, noise_qd=0.2
         ),

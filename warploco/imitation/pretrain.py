@@ -121,10 +121,11 @@ class PretrainCfg:
     exact loss)."""
     relinearise_epochs: int | None = None
     """Epochs after each relinearisation (None: a third of the stage's epochs, at least 1; 20 for ``epochs``)."""
-    anchor_decay: float = 30.0
+    anchor_decay: float = 0.0
     """Decoupled weight decay towards the actor's weights at the start of each training stage (L2-SP): after
     each Adam step every parameter moves ``lr * anchor_decay`` of the way back, so the correction learned on
-    top of the ``init`` predictor stays small where the training clips say little (0: off)."""
+    top of the ``init`` predictor stays small where the training clips say little (0: off). Off by default:
+    30 changed the held-out loss of the 18-clip library by < 1 % (experiments/issue17_heldout.py)."""
     log_every: int = 1
     """Evaluate and log the train / held-out losses every this many epochs (and after the last)."""
     seed: int = 0
