@@ -28,6 +28,14 @@ through the contacts. Each pair carries its expansion (label target, MuJoCo's ne
 22 x 19 Jacobian), so a training step is torch only (actor, a batched matrix-vector product, the FK
 kernel), on any device and in a CUDA graph.
 
+Training (:func:`fit`): the actor starts as the parameter-free ``extrapolate`` predictor, exactly
+(:func:`init_extrapolate`: weights of the same rsl-rl ``MLPModel``, no extra layer, so ``warploco train --init``
+loads it), and Adam (1e-4, cosine) on eq. 1 learns the correction on top of it; then, twice, the step is expanded
+again around the actor's own targets (:func:`relinearise`) and training goes on, so the linearised loss is the
+exact one where the actor is. What this buys on held-out clips, and what did not help (a random start, 1e-3,
+perturbed-state copies whose corrective labels the observation cannot explain, a larger normaliser floor, smaller
+batches, anchor decay): ``experiments/issue17_heldout.py`` and ``experiments/results/issue17_heldout_cpu.json``.
+
 Evaluation (:func:`loss_table`) runs the real MuJoCo step (not the linearisation) for every predictor:
 the actor and the parameter-free rows ``zero_action`` (q* = q_default), ``copy`` (q* = q_t),
 ``extrapolate`` (q* = q_t + dt qd_t), ``replay`` (q* = q_ref), and the ``expert`` label itself (the floor).
