@@ -4,6 +4,7 @@ VENV    ?= .venv
 PY      := $(VENV)/bin/python
 STAMP   := $(VENV)/.installed
 DEVICE  ?=
+JOBS    ?= 2
 export WARPLOCO_WARP_CACHE ?= $(HOME)/.cache/warploco/warp
 
 .PHONY: install test demo check format clean
@@ -17,7 +18,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 test: $(STAMP)
-	$(PY) -m pytest -q tests
+	$(PY) -m pytest -q -n $(JOBS) --dist loadfile tests
 
 demo: $(STAMP)
 	$(VENV)/bin/warploco demo $(if $(DEVICE),--device $(DEVICE),)
