@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import json
 import logging
 import subprocess
@@ -193,6 +194,8 @@ def main() -> None:
         "what": "exact eq. 1 loss (C MuJoCo policy step from each pair's state) per predictor, train / held-out pairs",
         "machine": "CPU only (no GPU), 2 shared cores; C MuJoCo",
         "code_commit": commit.stdout.strip() + (" (+ uncommitted warploco changes)" if dirty.stdout.strip() else ""),
+        "uncommitted_warploco_files": dirty.stdout.splitlines(),
+        "motions_sha256": hashlib.sha256(Path(motions).read_bytes()).hexdigest(),
         "command": " ".join(["python experiments/issue17_heldout.py", *sys.argv[1:]]),
         "motions": str(motions),
         "clips": {n: int(lib.clip_length[i]) for i, n in enumerate(names)},
