@@ -109,8 +109,8 @@ class PretrainCfg:
     N(0, noise_qd)), each labelled by the corrective expert from the perturbed state: the actor has to read
     the state it is in (not the clip it is on) and learns to correct a drift before closed loop shows one.
     Default 0: the observation holds no reference pose, so the drift a copy's label corrects is invisible to
-    the actor; on the real library 4 copies at 0.01 rad / 0.2 rad/s doubled the held-out eq. 1 loss
-    (experiments/results/issue17_heldout_cpu.json, ``noise_copies`` row)."""
+    the actor; on the 18-clip library 4 copies at 0.01 rad / 0.2 rad/s raised the held-out eq. 1 loss 2-3x
+    (0.00127 and 0.00196 against 0.00069 and 0.00068 in two runs; experiments/results/issue17_heldout_cpu.json)."""
     noise_q: float = 0.05
     """[rad]"""
     noise_qd: float = 0.5
@@ -133,7 +133,7 @@ class PretrainCfg:
     """Decoupled weight decay towards the actor's weights at the start of each training stage (L2-SP): after
     each Adam step every parameter moves ``lr * anchor_decay`` of the way back, so the correction learned on
     top of the ``init`` predictor stays small where the training clips say little (0: off). Off by default:
-    30 changed the held-out loss of the 18-clip library by < 1 % (experiments/issue17_heldout.py)."""
+    30 moved the 18-clip held-out loss by +1 % and -3 % in two runs, within their spread (issue17_heldout_cpu.json)."""
     log_every: int = 1
     """Evaluate and log the train / held-out losses every this many epochs (and after the last)."""
     seed: int = 0
