@@ -271,7 +271,30 @@ def resample_times(num_frames: int, src_fps: float, fps: float) -> np.ndarray:
 
 def resample_axis_angle(aa: np.ndarray, src_idx: np.ndarray) -> np.ndarray:
     """Slerp-resample axis-angle rotations (T, ..., 3) at fractional frame indices ``src_idx``
-    (T_out,). Consecutive frames are joined the short way round. Returns (T_out, ..., 3)."""
+    (T_out,). Consecutive frames are joined the short way round. Returns (T_out, ..., 3).
+
+    Computed by a Warp CPU kernel (:func:`warploco.kernels.smpl_fk.resample_axis_angle`, which releases
+    the GIL); the same numbers as the NumPy reference :func:`_resample_axis_angle_numpy` to float64
+    round-off. Only the source frames next to an output time are converted (slerp's short-way choice
+    makes the result independent of each quaternion's sign, so no continuity pass is needed)."""
+    from warploco.kernels import smpl_fk
+
+    aa = np.asarray(aa, dtype=np.float64)
+    src_idx = np.asarray(src_idx, dtype=np.float64)
+    i0, i1, frac = _brackets(src_idx, aa.shape[0])
+    out = smpl_fk.resample_axis_angle(aa.reshape(aa.shape[0], -1, 3), i0, i1, frac)
+    return out.reshape((src_idx.shape[0],) + aa.shape[1:])
+
+
+def _brackets(src_idx: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Source frames (i0, i1 = i0 + 1, clipped) around each fractional index, and the fraction."""
+    i0 = np.clip(np.floor(src_idx).astype(np.int64), 0, max(n - 2, 0))
+    i1 = np.minimum(i0 + 1, n - 1)
+    return i0, i1, src_idx - i0
+
+
+def _resample_axis_angle_numpy(aa: np.ndarray, src_idx: np.ndarray) -> np.ndarray:
+    """NumPy reference of :func:`resample_axis_angle` (the loader's code before the Warp kernel)."""
     q = rot.quat_continuous(rot.axis_angle_to_quat(aa), axis=0)
     i0 = np.clip(np.floor(src_idx).astype(np.int64), 0, max(q.shape[0] - 2, 0))
     i1 = np.minimum(i0 + 1, q.shape[0] - 1)
@@ -300,13 +323,14 @@ def resample_clip(clip: AmassClip, fps: float) -> AmassClip:
     idx = resample_times(clip.num_frames, clip.fps, fps)
     if idx.size < 2:
         raise ClipError(clip.source, "trans", f"clip of {clip.duration:.4f} s gives {idx.size} frame(s) at {fps} Hz")
+    rots = resample_axis_angle(np.concatenate([clip.root_orient[:, None], clip.body_pose], axis=1), idx)  # one launch
     return AmassClip(
         name=clip.name,
         source=clip.source,
         format=clip.format,
         fps=float(fps),
-        root_orient=resample_axis_angle(clip.root_orient, idx),
-        body_pose=resample_axis_angle(clip.body_pose, idx),
+        root_orient=rots[:, 0].copy(),
+        body_pose=rots[:, 1:].copy(),
         trans=resample_linear(clip.trans, idx),
         betas=clip.betas,
         gender=clip.gender,

@@ -238,6 +238,10 @@ def forward_kinematics(
 ) -> tuple[np.ndarray, np.ndarray]:
     """World joint positions and orientations of the 22 body joints, AMASS semantics.
 
+    Computed by a Warp CPU kernel (:func:`warploco.kernels.smpl_fk.skeleton_fk`: quaternion products,
+    one thread per frame, the GIL released); equal to the NumPy reference
+    :func:`_forward_kinematics_numpy` to float64 round-off.
+
     Args:
         skeleton: the rest skeleton (SMPL frame offsets).
         root_orient: (T, 3) axis-angle [rad], pelvis orientation (world from SMPL frame).
@@ -259,6 +263,16 @@ def forward_kinematics(
             f"forward_kinematics: expected root_orient (T, 3), body_pose (T, 21, 3), trans (T, 3); "
             f"got {root_orient.shape}, {body_pose.shape}, {trans.shape}"
         )
+    from warploco.kernels import smpl_fk
+
+    aa = np.concatenate([root_orient[:, None], body_pose], axis=1)  # (T, 22, 3)
+    return smpl_fk.skeleton_fk(skeleton.parents, skeleton.offsets, aa, trans + skeleton.offsets[0])
+
+
+def _forward_kinematics_numpy(
+    skeleton: Skeleton, root_orient: np.ndarray, body_pose: np.ndarray, trans: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """NumPy reference of :func:`forward_kinematics` (rotation matrices; the code before the Warp kernel)."""
     local = rot.axis_angle_to_matrix(np.concatenate([root_orient[:, None], body_pose], axis=1))  # (T, 22, 3, 3)
     pos, world_r = fk_local_matrices(skeleton, local, trans + skeleton.offsets[0])
     return pos, rot.matrix_to_quat(world_r)
