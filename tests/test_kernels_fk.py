@@ -136,3 +136,26 @@ def test_fk_adjoint_matches_finite_differences(cpu, rng, mj, random_qpos):
             num[i, k] = (f(i, qpos[i] + e) - f(i, qpos[i] - e)) / (2 * eps)
     # float32 kernel vs float64 differences: agreement to ~1e-6 of the gradient's scale.
     np.testing.assert_allclose(grad, num, atol=1e-4 * np.abs(num).max())
+
+
+@pytest.mark.parametrize("f64", [False, True])
+def test_forward_only_kernel_equals_differentiable_kernel(cpu, rng, random_qpos, f64):
+    """Without requires_grad the launcher takes the while-loop kernel: the same bits as the tape kernel."""
+    model = fk.fk_model(robot.H1, points=fk.site_points(robot.H1, robot.H1.site_names), device=cpu)
+    if f64:
+        model = fk.fk_model_float64(model)
+    vec, quat, sc = (wp.vec3d, wp.quatd, wp.float64) if f64 else (wp.vec3, wp.quat, wp.float32)
+    qpos = random_qpos(rng, 37).astype(np.float64 if f64 else np.float32)
+    out = {}
+    for grad in (False, True):
+        rp = wp.array(qpos[:, :3], dtype=vec, device=cpu, requires_grad=grad)
+        rq = wp.array(qpos[:, 3:7], dtype=quat, device=cpu, requires_grad=grad)
+        jq = wp.array(qpos[:, 7:], dtype=sc, device=cpu, requires_grad=grad)
+        data = [wp.zeros((37, n), dtype=t, device=cpu) for n, t in ((model.nbody, vec), (model.nbody, quat))]
+        pts = wp.zeros((37, model.npoint), dtype=vec, device=cpu)
+        d = fk.FkData(root_pos=rp, root_quat=rq, joint_q=jq, xpos=data[0], xquat=data[1], points=pts)
+        fk.forward_kinematics(model, rp, rq, jq, d)
+        out[grad] = [a.numpy() for a in (d.xpos, d.xquat, d.points)]
+    for a, b in zip(out[False], out[True], strict=True):
+        assert np.array_equal(a, b)
+    assert np.abs(out[False][2]).max() > 0.1  # the points were written

@@ -376,6 +376,61 @@ def _fk(
         point_out[worldid, k] = xpos_out[worldid, b] + rotate(xquat_out[worldid, b], point_pos[k])
 
 
+@wp.kernel(enable_backward=False, module="unique")
+def _fk_fwd(
+    # Model (generic over the scalar type, as _fk):
+    body_parent: wp.array[int],
+    body_pos: wp.array(dtype=Any),
+    body_quat: wp.array(dtype=Any),
+    body_jnt: wp.array[int],
+    jnt_axis: wp.array(dtype=Any),
+    jnt_anchor: wp.array(dtype=Any),
+    jnt_ref: wp.array(dtype=Any),
+    point_body: wp.array[int],
+    point_pos: wp.array(dtype=Any),
+    # Data in:
+    root_pos_in: wp.array(dtype=Any),
+    root_quat_in: wp.array(dtype=Any),
+    joint_q_in: wp.array2d(dtype=Any),
+    # Data out:
+    xpos_out: wp.array2d(dtype=Any),
+    xquat_out: wp.array2d(dtype=Any),
+    point_out: wp.array2d(dtype=Any),
+):
+    """:func:`_fk` without adjoints, its loops as ``while`` loops (Warp's run-time ``range()`` iterator
+    costs several times this loop body on the CPU; ``while`` loops have no reverse pass, hence the two
+    kernels). The same arithmetic in the same order as :func:`_fk`: the same bits."""
+    worldid = wp.tid()
+    nbody = body_parent.shape[0]
+    b = int(0)  # noqa: UP018 (a dynamic Warp variable, mutated in the loop)
+    while b < nbody:
+        parent = body_parent[b]
+        pos = root_pos_in[worldid]
+        quat = quat_normalize(root_quat_in[worldid])
+        if parent >= 0:
+            ppos = xpos_out[worldid, parent]
+            pquat = xquat_out[worldid, parent]
+            pos = ppos + rotate(pquat, body_pos[b])
+            quat = quat_mul(pquat, body_quat[b])
+        j = body_jnt[b]
+        if j >= 0:
+            anchor = pos + rotate(quat, jnt_anchor[b])
+            half = type(jnt_ref[b])(0.5) * (joint_q_in[worldid, j] - jnt_ref[b])
+            s = wp.sin(half)
+            ax = jnt_axis[b]
+            quat = quat_mul(quat, type(quat)(wp.cos(half), s * ax[0], s * ax[1], s * ax[2]))
+            pos = anchor - rotate(quat, jnt_anchor[b])
+        xpos_out[worldid, b] = pos
+        xquat_out[worldid, b] = quat
+        b += 1
+    npoint = point_body.shape[0]
+    k = int(0)  # noqa: UP018
+    while k < npoint:
+        pb = point_body[k]
+        point_out[worldid, k] = xpos_out[worldid, pb] + rotate(xquat_out[worldid, pb], point_pos[k])
+        k += 1
+
+
 def _fk_types(vec: type, quat: type, scalar: type) -> dict:
     a, a2 = wp.array, wp.array2d
     tables = {"body_pos": a(dtype=vec), "body_quat": a(dtype=quat), "jnt_axis": a(dtype=vec),
@@ -387,6 +442,8 @@ def _fk_types(vec: type, quat: type, scalar: type) -> dict:
 
 wp.overload(_fk, _fk_types(wp.vec3, wp.quat, wp.float32))  # production path
 wp.overload(_fk, _fk_types(wp.vec3d, wp.quatd, wp.float64))  # float64 tables (fk_model_float64): gradcheck
+wp.overload(_fk_fwd, _fk_types(wp.vec3, wp.quat, wp.float32))
+wp.overload(_fk_fwd, _fk_types(wp.vec3d, wp.quatd, wp.float64))
 
 
 # --------------------------------------------------------------------------------------------
@@ -404,6 +461,9 @@ def forward_kinematics(
         root_quat: Root orientation (w, x, y, z), need not be unit. Shape: (nworld,), quat.
         joint_q: Hinge angles [rad] in ``model.joint_names`` order. Shape: (nworld, njoint).
         data: Outputs ``xpos``, ``xquat`` (nworld, nbody) and ``points`` (nworld, npoint) are written.
+
+    The differentiable kernel runs when any input or table has ``requires_grad`` (what a ``wp.Tape``
+    needs); otherwise a forward-only one with the same results (bitwise) and cheaper loops.
     """
     n = data.nworld
     if root_pos.shape != (n,) or root_quat.shape != (n,) or joint_q.shape != (n, model.njoint):
@@ -411,8 +471,11 @@ def forward_kinematics(
             f"forward_kinematics: expected root_pos ({n},), root_quat ({n},), joint_q ({n}, {model.njoint}); "
             f"got {root_pos.shape}, {root_quat.shape}, {joint_q.shape}"
         )
+    # Adjoints are needed only where an input asks for gradients; otherwise the faster forward-only kernel.
+    grad = any(a.requires_grad for a in (root_pos, root_quat, joint_q, model.body_pos, model.body_quat,
+                                         model.jnt_axis, model.jnt_anchor, model.jnt_ref, model.point_pos))  # fmt: skip
     wp.launch(
-        _fk,
+        _fk if grad else _fk_fwd,
         dim=n,
         inputs=[
             model.body_parent, model.body_pos, model.body_quat, model.body_jnt, model.jnt_axis, model.jnt_anchor,
