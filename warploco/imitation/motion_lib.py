@@ -170,6 +170,8 @@ class MotionLibrary:
             fk_model: :class:`~warploco.kernels.fk.FkModel` whose points are the bodies to store
                 (default: the H1's END_EFFECTOR_SITES on the CPU).
         """
+        import warp as wp
+
         from warploco.kernels import fk
 
         if fk_model is None:
@@ -181,13 +183,25 @@ class MotionLibrary:
         root_quat = rot.quat_normalize(root_quat)
         if q.shape[0] != lengths.sum():
             raise ValueError(f"from_trajectories: q has {q.shape[0]} frames, clip_length sums to {lengths.sum()}")
-        qd, lin, ang = np.empty_like(q), np.empty_like(root_pos), np.empty_like(root_pos)
-        for s, n in zip(start, lengths, strict=True):
-            sl = slice(s, s + n)
-            qd[sl] = _fd(q[sl], fps)
-            lin[sl] = _fd(root_pos[sl], fps)
-            ang[sl] = angular_velocity_world(root_quat[sl], fps)
-        _, _, body_pos = fk.fk_numpy(fk_model, np.concatenate([root_pos, root_quat, q], axis=1))
+        if lengths.size and lengths.min() < 2:
+            raise ValueError(f"from_trajectories: every clip needs >= 2 frames, got lengths {lengths.tolist()}")
+        # All clips at once (the same numbers as _fd / angular_velocity_world clip by clip, bit for bit):
+        # the neighbours of each frame within its clip, one-sided at the clip's ends.
+        frame = np.arange(q.shape[0])
+        last = np.repeat(start + lengths - 1, lengths)
+        ip = np.minimum(frame + 1, last)
+        im = np.maximum(frame - 1, np.repeat(start, lengths))
+        step = ((ip - im) * (1.0 / fps))[:, None]  # np.gradient's 2 dx inside, dx at the ends
+        qd = (q[ip] - q[im]) / step
+        lin = (root_pos[ip] - root_pos[im]) / step
+        # quat_to_axis_angle's w >= 0 makes the result independent of each quaternion's sign: no continuity pass
+        qn = rot.quat_normalize(root_quat)  # as angular_velocity_world normalises its input
+        ang = rot.quat_to_axis_angle(rot.quat_mul(qn[ip], rot.quat_conj(qn[im])))
+        ang *= (fps / (ip - im))[:, None]
+        qpos = np.concatenate([root_pos, root_quat, q], axis=1).astype(np.float32)
+        data = fk.fk_data(fk_model, qpos.shape[0])
+        fk.forward_kinematics_qpos(fk_model, wp.array(qpos, dtype=wp.float32, device=fk_model.device), data)
+        body_pos = data.points.numpy().astype(np.float64)  # fk_numpy's points, without its body poses
         return cls(
             fps=float(fps),
             joint_names=tuple(fk_model.joint_names),
