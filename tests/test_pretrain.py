@@ -204,6 +204,22 @@ def test_relinearise_makes_the_linear_step_exact_at_the_actor(lib, lab):
     assert abs(before - exact) > 10 * abs(after - exact)
 
 
+def test_dagger_keeps_only_visited_states_near_the_reference(lib, lab):
+    """label_visited with max_joint_err drops a state that drifted 0.2 rad RMS from its reference frame."""
+    frames = np.array([3, 4, 5])
+    qpos, qvel = lib.qpos_qvel(frames)
+    qpos[1, 7:] += 0.2
+    obs = torch.zeros(3, k_obs.POLICY_OBS_DIM)
+    visited = {"obs": obs, "qpos": torch.as_tensor(qpos, dtype=torch.float32),
+               "qvel": torch.as_tensor(qvel, dtype=torch.float32), "frame": torch.as_tensor(frames)}  # fmt: skip
+    rng = np.random.default_rng(0)
+    cfg = P.PretrainCfg()
+    kept = D.label_visited(lib, visited, lab, cfg, device="cpu", max_pairs=10, rng=rng, max_joint_err=0.05)
+    assert kept.frame.tolist() == [3, 5]
+    every = D.label_visited(lib, visited, lab, cfg, device="cpu", max_pairs=10, rng=rng, max_joint_err=None)
+    assert every.frame.tolist() == [3, 4, 5]
+
+
 def test_checkpoint_round_trip(tmp_path):
     actor = P.build_actor()
     obs = torch.randn(16, k_obs.POLICY_OBS_DIM, generator=torch.Generator().manual_seed(0))

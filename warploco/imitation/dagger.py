@@ -65,6 +65,11 @@ class DaggerCfg:
     batch_size: int | None = None
     """Pairs per optimiser step when retraining (None: the reference stage's ``batch_size``)."""
     max_pairs: int = 8192
+    max_joint_err: float | None = 0.05
+    """Keep only visited states whose joint angles are within this RMS error [rad] of the reference frame they
+    were visited at (None: all): far from the reference the corrective label is a pull towards a pose the
+    observation does not show. On the 18-clip library one round (16 envs, 1 s) took the held-out eq. 1 loss
+    from 0.00068 to 0.0120 with every state, 0.0010 at 0.1 rad and 0.0009 at 0.05 rad."""
     """Visited states labelled per round (a seeded subsample when the rollout gives more)."""
     seed: int = 0
 
@@ -336,10 +341,17 @@ def actor_policy(actor) -> Policy:
 
 
 def label_visited(lib: MotionLibrary, visited: dict, lab: P.Labeller, cfg: P.PretrainCfg, *, device: str,
-                  max_pairs: int, rng: np.random.Generator) -> P.Samples:  # fmt: skip
-    """Corrective-expert pairs of visited states (a seeded subsample of at most ``max_pairs``)."""
-    m = int(visited["obs"].shape[0])
-    idx = np.arange(m) if m <= max_pairs else np.sort(rng.choice(m, size=max_pairs, replace=False))
+                  max_pairs: int, rng: np.random.Generator,
+                  max_joint_err: float | None = None) -> P.Samples:  # fmt: skip
+    """Corrective-expert pairs of visited states (those within ``max_joint_err`` RMS of their reference frame
+    when given; a seeded subsample of at most ``max_pairs``)."""
+    keep = np.arange(int(visited["obs"].shape[0]))
+    if max_joint_err is not None and len(keep):
+        q = visited["qpos"][:, 7:].cpu().double().numpy()
+        err = np.sqrt(np.mean((q - lib.q[visited["frame"].cpu().numpy()]) ** 2, axis=1))
+        keep = keep[err <= max_joint_err]
+    m = len(keep)
+    idx = keep if m <= max_pairs else keep[np.sort(rng.choice(m, size=max_pairs, replace=False))]
     if len(idx) == 0:
         return P.Samples.empty(P.torch_device(device))
     c = lambda x: x[torch.as_tensor(idx, device=x.device)].cpu().double().numpy()  # noqa: E731
@@ -472,7 +484,8 @@ def pretrain(
         for r in range(dagger.rounds):
             roll.start(roll.sample_starts(train_clips, rng, min_remaining=steps))
             res = roll.run(actor_policy(actor), steps, record=True)
-            new = label_visited(lib, res.samples(), lab, cfg, device=device, max_pairs=dagger.max_pairs, rng=rng)
+            new = label_visited(lib, res.samples(), lab, cfg, device=device, max_pairs=dagger.max_pairs, rng=rng,
+                                max_joint_err=dagger.max_joint_err)  # fmt: skip
             data = data.cat(new)
             stats = {
                 "round": r + 1,
