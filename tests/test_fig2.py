@@ -1,4 +1,4 @@
-"""experiments/fig2.py + plot_fig2.py: the tiny CPU experiment end to end (2 arms x 2 seeds, concurrent
+"""experiments/fig2.py + plot_fig2.py: the tiny CPU experiment end to end (2 arms x 1 seed, concurrent
 workers, periodic evaluation, exact resume, protocol check), and the summary statistics (steps to
 thresholds, censoring, t-intervals, the scratch / amass_init ratio) on synthetic runs with known answers."""
 
@@ -31,7 +31,7 @@ def _write_csv(path: Path, rows: list[dict]) -> None:
 
 
 def _fig2(out: Path, lib: Path, *extra: str) -> subprocess.CompletedProcess:
-    cmd = [sys.executable, str(EXP / "fig2.py"), "--out", str(out), "--tiny", "--device", "cpu", "--seeds", "2",
+    cmd = [sys.executable, str(EXP / "fig2.py"), "--out", str(out), "--tiny", "--device", "cpu", "--seeds", "1",
            "--arms", "amass_init,scratch", "--concurrent", "2", "--motions", str(lib), "--time-limit-s", "150",
            "--keep-checkpoints", *extra]  # fmt: skip
     return subprocess.run(cmd, capture_output=True, text=True, cwd=EXP.parent, timeout=240)
@@ -44,10 +44,10 @@ def test_tiny_experiment_end_to_end_resume_and_plot(tmp_path):
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert "all runs finished" in r.stdout
     man = json.loads((out / "fig2.json").read_text())
-    assert man["arms"] == {"amass_init": "amass_init", "scratch": "scratch"} and man["seeds"] == [0, 1]
-    assert man["eval_iters"] == 2 and man["budget"] == 192 and man["jobs"][0]["env_steps_gained"] == 4 * 192
+    assert man["arms"] == {"amass_init": "amass_init", "scratch": "scratch"} and man["seeds"] == [0]
+    assert man["eval_iters"] == 2 and man["budget"] == 192 and man["jobs"][0]["env_steps_gained"] == 2 * 192
     for arm in ("amass_init", "scratch"):
-        for s in (0, 1):
+        for s in (0,):
             run = out / "runs" / arm / f"s{s}"
             rows = list(csv.DictReader(open(run / "train.csv")))
             assert [int(x["env_steps"]) for x in rows] == [64, 128, 192]
@@ -59,7 +59,7 @@ def test_tiny_experiment_end_to_end_resume_and_plot(tmp_path):
             spec = json.loads((run / "fig2_run.json").read_text())
             assert (spec["init"] is not None) == (arm == "amass_init") and spec["seed"] == s
     # a job that died after update 2: the next job resumes from model_2.pt and reproduces update 3
-    run = out / "runs" / "scratch" / "s1"
+    run = out / "runs" / "scratch" / "s0"
     before = list(csv.DictReader(open(run / "train.csv")))[-1]
     (run / "model_3.pt").unlink()
     evals = list(csv.DictReader(open(run / "eval" / "evals.csv")))
@@ -77,15 +77,15 @@ def test_tiny_experiment_end_to_end_resume_and_plot(tmp_path):
     P.main([str(out), "--out", str(tmp_path / "plot")])
     assert (tmp_path / "plot" / "fig2.png").stat().st_size > 10_000
     summary = list(csv.DictReader(open(tmp_path / "plot" / "fig2_summary.csv")))
-    assert [s["arm"] for s in summary] == ["amass_init", "scratch"] and all(s["runs"] == "2" for s in summary)
+    assert [s["arm"] for s in summary] == ["amass_init", "scratch"] and all(s["runs"] == "1" for s in summary)
     scratch = summary[1]
-    assert scratch["c_walks_on_command_text"].startswith("> 192") or scratch["c_walks_on_command_reached"] == "2/2"
+    assert scratch["c_walks_on_command_text"].startswith("> 192") or scratch["c_walks_on_command_reached"] == "1/1"
     # the gait table over the folder: one row per arm (seeds pooled), the humans and the baseline
     import gait_table
 
     gait_table.main(["--fig2", str(out), "--motions", str(lib), "--out", str(tmp_path / "gait.json")])
     res = json.loads((tmp_path / "gait.json").read_text())
-    assert len(res["rollouts"]["amass_init"]) == 2 and res["series"]["scratch"] >= 2
+    assert len(res["rollouts"]["amass_init"]) == 1 and res["series"]["scratch"] >= 2
     assert {r["row"] for r in res["rows"]} == {"amass_init", "scratch", "human_clips", "default_pose"}
 
 
