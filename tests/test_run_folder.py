@@ -197,11 +197,12 @@ def test_ctrl_c_stops_at_an_update_with_a_checkpoint(tmp_path):
         if runner.updates == 1:
             os.kill(os.getpid(), signal.SIGINT)  # the real signal, through train()'s handler
 
+    before = signal.getsignal(signal.SIGINT)  # default_int_handler; SIG_IGN in a pytest-xdist worker
     r = tr.train(cfg, run_dir=tmp_path / "r", device="cpu", chunk_iterations=4, on_update=[press_ctrl_c])
     assert r.stopped and "interrupted" in r.stopped
     assert r.iterations == 2 and r.checkpoint.name == "model_2.pt" and r.checkpoint.is_file()
     assert _csv_iterations(tmp_path / "r") == [1, 2]
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+    assert signal.getsignal(signal.SIGINT) is before  # restored
 
 
 def test_memory_is_checked_before_anything_is_allocated(tmp_path, caplog):
