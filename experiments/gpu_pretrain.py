@@ -176,7 +176,7 @@ def main() -> None:
     section("label_throughput", lambda: label_throughput(lib, label_n))
 
     def run_pretrain():
-        cfg = P.PretrainCfg(epochs=args.epochs, noise_copies=0 if args.smoke else 2)
+        cfg = P.PretrainCfg(epochs=args.epochs)  # noise copies off (PretrainCfg default): they raised the held-out loss
         dcfg = dagger.DaggerCfg(rounds=args.dagger, num_envs=args.num_envs, epochs=args.dagger_epochs,
                                 max_pairs=args.dagger_pairs, horizon_s=1.0 if args.smoke else 2.0)  # fmt: skip
         r, report = dagger.run(motions, out / "actor.pt", cfg, dcfg, preset="paper", device=device, progress=False)
