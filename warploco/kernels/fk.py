@@ -330,6 +330,18 @@ def _split_qpos(
     joint_q_out[worldid, i] = qpos_in[worldid, 7 + i]
 
 
+@wp.func
+def hinge_frame(pos: Any, quat: Any, anchor: Any, axis: Any, angle: Any):
+    """A body frame (``pos``, ``quat``: world position and orientation before its hinge) turned by ``angle``
+    (joint angle minus its reference) about ``axis`` through ``anchor`` (both in the body frame): the new
+    (position, orientation). The one hinge step of every FK loop here and in :mod:`warploco.kernels.ik`."""
+    wanchor = pos + rotate(quat, anchor)
+    half = type(angle)(0.5) * angle
+    s = wp.sin(half)
+    q = quat_mul(quat, type(quat)(wp.cos(half), s * axis[0], s * axis[1], s * axis[2]))
+    return wanchor - rotate(q, anchor), q
+
+
 @wp.kernel
 def _fk(
     # Model (generic over the scalar type: the float32 and float64 overloads are below):
@@ -363,12 +375,7 @@ def _fk(
             quat = quat_mul(pquat, body_quat[b])
         j = body_jnt[b]
         if j >= 0:
-            anchor = pos + rotate(quat, jnt_anchor[b])
-            half = type(jnt_ref[b])(0.5) * (joint_q_in[worldid, j] - jnt_ref[b])
-            s = wp.sin(half)
-            ax = jnt_axis[b]
-            quat = quat_mul(quat, type(quat)(wp.cos(half), s * ax[0], s * ax[1], s * ax[2]))
-            pos = anchor - rotate(quat, jnt_anchor[b])
+            pos, quat = hinge_frame(pos, quat, jnt_anchor[b], jnt_axis[b], joint_q_in[worldid, j] - jnt_ref[b])
         xpos_out[worldid, b] = pos
         xquat_out[worldid, b] = quat
     for k in range(point_body.shape[0]):
@@ -414,12 +421,7 @@ def _fk_fwd(
             quat = quat_mul(pquat, body_quat[b])
         j = body_jnt[b]
         if j >= 0:
-            anchor = pos + rotate(quat, jnt_anchor[b])
-            half = type(jnt_ref[b])(0.5) * (joint_q_in[worldid, j] - jnt_ref[b])
-            s = wp.sin(half)
-            ax = jnt_axis[b]
-            quat = quat_mul(quat, type(quat)(wp.cos(half), s * ax[0], s * ax[1], s * ax[2]))
-            pos = anchor - rotate(quat, jnt_anchor[b])
+            pos, quat = hinge_frame(pos, quat, jnt_anchor[b], jnt_axis[b], joint_q_in[worldid, j] - jnt_ref[b])
         xpos_out[worldid, b] = pos
         xquat_out[worldid, b] = quat
         b += 1

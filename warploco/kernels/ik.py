@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import warp as wp
 
-from warploco.kernels.fk import FkData, FkModel, fk_data
+from warploco.kernels.fk import FkData, FkModel, fk_data, hinge_frame
 from warploco.kernels.math import quat_mul, quat_normalize, rotate
 
 
@@ -158,12 +158,7 @@ def _ik_kernel(njoint: int, maxchain: int, nbody: int, npoint: int):
                     quat = quat_mul(pquat, body_quat[b])
                 j = body_jnt[b]
                 if j >= 0:
-                    anchor = pos + rotate(quat, jnt_anchor[b])
-                    half = 0.5 * (c_q[j] - jnt_ref[b])
-                    sh = wp.sin(half)
-                    ax = jnt_axis[b]
-                    quat = quat_mul(quat, wp.quat(wp.cos(half), sh * ax[0], sh * ax[1], sh * ax[2]))
-                    pos = anchor - rotate(quat, jnt_anchor[b])
+                    pos, quat = hinge_frame(pos, quat, jnt_anchor[b], jnt_axis[b], c_q[j] - jnt_ref[b])
                 c_bpos[b] = pos
                 c_bquat[b] = wp.vec4(quat[0], quat[1], quat[2], quat[3])
             for k in range(npoint):
