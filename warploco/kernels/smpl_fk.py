@@ -15,6 +15,8 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from warploco.kernels.math import quat_mul, rotate
+
 wp.set_module_options({"enable_backward": False})
 
 _EPS = 1.0e-12
@@ -76,23 +78,6 @@ def _slerp(q0: wp.vec4d, q1_in: wp.vec4d, t: wp.float64) -> wp.vec4d:
     return _normalize(w0 * q0 + w1 * q1)
 
 
-@wp.func
-def _qmul(a: wp.vec4d, b: wp.vec4d) -> wp.vec4d:
-    return wp.vec4d(
-        a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
-        a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
-        a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
-        a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0],
-    )
-
-
-@wp.func
-def _rotate(q: wp.vec4d, v: wp.vec3d) -> wp.vec3d:
-    u = wp.vec3d(q[1], q[2], q[3])
-    t = wp.float64(2.0) * wp.cross(u, v)
-    return v + q[0] * t + wp.cross(u, t)
-
-
 @wp.kernel
 def _resample_aa(
     aa_in: wp.array2d[wp.vec3d],
@@ -130,8 +115,8 @@ def _skeleton_fk(
     while j < nj:  # while, not range(): Warp's run-time range() iterator costs more than the body here
         p = parents[j]
         qp = quat_out[t, p]
-        pos_out[t, j] = pos_out[t, p] + _rotate(qp, offsets[j])
-        quat_out[t, j] = _qmul(qp, _aa_to_quat(aa_in[t, j]))
+        pos_out[t, j] = pos_out[t, p] + rotate(qp, offsets[j])
+        quat_out[t, j] = quat_mul(qp, _aa_to_quat(aa_in[t, j]))
         j += 1
     # World orientations as rotations.matrix_to_quat returns them: unit, w >= 0.
     j = int(0)  # noqa: UP018
