@@ -588,10 +588,14 @@ def _retarget_batch(clips: list[_Clip], model, geoms: quality.RobotGeoms, config
         human[..., 2] += up[:, None]
         c.targets = c.targets._replace(pos=tgt[s], human_pos=human)
     arrays["targets"] = wp.array(tgt.astype(np.float32), dtype=wp.vec3, device=dev)
-    for s in sl:  # temporal smoothing, then a second pass warm-started from (and pulled toward) it
-        rp[s] = smooth(rp[s], config.smooth_sigma)
-        rq[s] = rot.quat_normalize(smooth(rot.quat_continuous(rq[s]), config.smooth_sigma))
-        q[s] = np.clip(smooth(q[s], config.smooth_sigma), lo, hi)
+
+    def smooth_clips(sigma: float) -> None:  # per clip: root path, root orientation, joints (within limits)
+        for s in sl:
+            rp[s] = smooth(rp[s], sigma)
+            rq[s] = rot.quat_normalize(smooth(rot.quat_continuous(rq[s]), sigma))
+            q[s] = np.clip(smooth(q[s], sigma), lo, hi)
+
+    smooth_clips(config.smooth_sigma)  # then a second pass warm-started from (and pulled toward) the smooth path
     rp, rq, q = _solve(
         solver,
         arrays,
@@ -602,10 +606,7 @@ def _retarget_batch(clips: list[_Clip], model, geoms: quality.RobotGeoms, config
         config.ik_rtol,
     )
     for _ in range(config.polish_passes):  # the jerk term: smooth, then IK pulled toward the smooth path
-        for s in sl:
-            rp[s] = smooth(rp[s], config.polish_sigma)
-            rq[s] = rot.quat_normalize(smooth(rot.quat_continuous(rq[s]), config.polish_sigma))
-            q[s] = np.clip(smooth(q[s], config.polish_sigma), lo, hi)
+        smooth_clips(config.polish_sigma)
         rp, rq, q = _solve(
             solver,
             arrays,
