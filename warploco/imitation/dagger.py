@@ -65,12 +65,12 @@ class DaggerCfg:
     batch_size: int | None = None
     """Pairs per optimiser step when retraining (None: the reference stage's ``batch_size``)."""
     max_pairs: int = 8192
+    """Visited states labelled per round (a seeded subsample when the rollout gives more)."""
     max_joint_err: float | None = 0.05
     """Keep only visited states whose joint angles are within this RMS error [rad] of the reference frame they
     were visited at (None: all): far from the reference the corrective label is a pull towards a pose the
     observation does not show. On the 18-clip library one round (16 envs, 1 s) took the held-out eq. 1 loss
     from 0.00068 to 0.0120 with every state, 0.0010 at 0.1 rad and 0.0009 at 0.05 rad."""
-    """Visited states labelled per round (a seeded subsample when the rollout gives more)."""
     seed: int = 0
 
 

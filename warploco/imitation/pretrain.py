@@ -572,12 +572,6 @@ def initialise(actor, cfg: PretrainCfg, env_cfg: EnvCfg) -> None:
                          action_scale=env_cfg.control.action_scale)  # fmt: skip
 
 
-def extrapolate_actions(samples: Samples, policy_dt: float, action_scale: float) -> torch.Tensor:
-    """The ``extrapolate`` predictor (``q* = q_t + dt qd_t``) as actions of the samples' states. (N, 19)."""
-    target = samples.qpos[:, 7:] + policy_dt * samples.qvel[:, 6:]
-    return (target - _default_joint_pos(samples.qpos.device)) / action_scale
-
-
 def _linear_activation_above_zero(act_module) -> bool:
     return isinstance(act_module, (torch.nn.ELU, torch.nn.ReLU, torch.nn.LeakyReLU, torch.nn.CELU, torch.nn.SELU))
 
