@@ -1,8 +1,11 @@
-"""Every `warploco` command reports a user error in one line, without a traceback, and exits 2 (run as the
-console script would be, in a child process, so what the user sees is what is checked)."""
+"""Every `warploco` command reports a user error in one line, without a traceback, and exits 2 (run in a child
+process, so what the user sees is what is checked: one case through ``python -m warploco.cli`` exactly as the
+console script runs, the others through ``warploco.cli.main`` in one child, each with fresh logging and its own
+captured stdout/stderr, which saves a torch + warp import per case)."""
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -54,17 +57,75 @@ def _cases(d):
     ]
 
 
+# One child process runs every case: fresh root logging per case (so `main`'s basicConfig writes to that case's
+# captured stderr), SystemExit -> its code, any other exception -> rc 1 with its traceback, as the interpreter would.
+_DRIVER = r"""
+import contextlib, io, json, logging, sys, traceback
+from warploco.cli import main
+results = []
+for argv in json.loads(sys.argv[1]):
+    root = logging.getLogger()
+    for h in list(root.handlers):
+        root.removeHandler(h)
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(buf):
+        try:
+            main(argv)
+            rc = 0
+        except SystemExit as e:
+            rc = e.code if isinstance(e.code, int) else 1
+        except BaseException:
+            traceback.print_exc()
+            rc = 1
+    results.append({"rc": rc, "text": buf.getvalue()})
+print("RESULTS" + json.dumps(results))
+"""
+
+
+def _check(argv, expected, rc, text):
+    errors = [ln for ln in text.splitlines() if " ERROR " in ln]
+    if rc == 2 and "Traceback" not in text and len(errors) == 1 and expected in errors[0]:
+        return None
+    return f"warploco {' '.join(argv)}: rc={rc}\n{text[-1500:]}"
+
+
 def test_user_errors_are_one_line_and_exit_2(files):
     env = {k: v for k, v in os.environ.items() if k != "WARPLOCO_DEBUG"}
-    failures = []
-    for argv, expected in _cases(files):
-        proc = subprocess.run(
-            [sys.executable, "-m", "warploco.cli", *argv], capture_output=True, text=True, env=env, check=False
-        )
-        text = proc.stdout + proc.stderr
-        errors = [ln for ln in text.splitlines() if " ERROR " in ln]
-        ok = proc.returncode == 2 and "Traceback" not in text and len(errors) == 1 and expected in errors[0]
-        if not ok:
-            failures.append(f"warploco {' '.join(argv)}: rc={proc.returncode}\n{text[-1500:]}")
+    cases = _cases(files)
+    # the first case exactly as the console script runs it
+    argv, expected = cases[0]
+    proc = subprocess.run(
+        [sys.executable, "-m", "warploco.cli", *argv], capture_output=True, text=True, env=env, check=False
+    )
+    failures = [_check(argv, expected, proc.returncode, proc.stdout + proc.stderr)]
+    # the rest in one child
+    proc = subprocess.run(
+        [sys.executable, "-c", _DRIVER, json.dumps([a for a, _ in cases[1:]])],
+        capture_output=True, text=True, env=env, check=False,
+    )  # fmt: skip
+    line = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULTS")]
+    assert proc.returncode == 0 and line, proc.stdout[-3000:] + proc.stderr[-3000:]
+    results = json.loads(line[-1][len("RESULTS") :])
+    assert len(results) == len(cases) - 1
+    for (argv, expected), r in zip(cases[1:], results, strict=True):
+        failures.append(_check(argv, expected, r["rc"], r["text"]))
+    failures = [f for f in failures if f]
     assert not failures, "\n\n".join(failures)
     assert sorted(p.name for p in files.iterdir()) == ["good.npz", "junk.pt", "plain_file", "v2.npz", "zero.npz"]
+
+
+def test_the_driver_sees_a_traceback_and_a_wrong_code():
+    """The in-process driver is not more lenient than a child per case: a case that does not fail, or fails
+    with a traceback, is reported."""
+    env = {k: v for k, v in os.environ.items() if k != "WARPLOCO_DEBUG"}
+    argvs = [["assets", "--check"], ["bench", "--nonexistent-flag"], ["bench", "--num-envs", "-3"]]
+    proc = subprocess.run(
+        [sys.executable, "-c", _DRIVER, json.dumps(argvs)],
+        capture_output=True, text=True, env={**env, "WARPLOCO_DEBUG": "1"}, check=False,
+    )  # fmt: skip
+    results = json.loads([ln for ln in proc.stdout.splitlines() if ln.startswith("RESULTS")][-1][len("RESULTS") :])
+    assert results[0]["rc"] == 0 and _check(["assets", "--check"], "x", **results[0]) is not None
+    assert results[1]["rc"] == 2 and _check(["bench"], "num_envs", **results[1]) is not None
+    # WARPLOCO_DEBUG=1 re-raises the user error: the driver reports the traceback and rc 1
+    assert results[2]["rc"] == 1 and "Traceback" in results[2]["text"]
+    assert _check(["bench"], "num_envs", **results[2]) is not None
