@@ -107,7 +107,7 @@ def cost_weights(nv: int, nu: int, args) -> tuple[np.ndarray, np.ndarray]:
     return np.diag(qd), args.w_u * np.eye(nu)
 
 
-def simulate(dyn, lib, g0: int, g_end: int, policy, env_cfg) -> dict:
+def simulate(dyn, lib, g0: int, g_end: int, policy, env_cfg, start=None) -> dict:
     """C MuJoCo closed loop from reference frame g0 to g_end; survival [s] and joint RMS error with the state
     at a fall held (as warploco track)."""
     from warploco import robot
@@ -116,7 +116,7 @@ def simulate(dyn, lib, g0: int, g_end: int, policy, env_cfg) -> dict:
     clip_a = env_cfg.control.action_clip
     scale = env_cfg.control.action_scale
     q0 = robot.H1.default_joint_pos
-    qpos, qvel = lib.qpos_qvel(np.array([g0]))
+    qpos, qvel = lib.qpos_qvel(np.array([g0])) if start is None else (start[0][None].copy(), start[1][None].copy())
     errs, t_fall = [], None
     held = None
     for k, g in enumerate(range(g0, g_end)):
@@ -150,6 +150,9 @@ def main(argv=None) -> None:
     p.add_argument("--starts", type=int, default=1, help="start frames per clip (evenly in its first half)")
     p.add_argument("--max-s", type=float, default=10.0)
     p.add_argument("--ff", choices=("inverse", "replay"), default="inverse")
+    p.add_argument("--ground-mm", type=float, default=None,
+                   help="lower every reference frame so that its lowest foot is this deep in the floor [mm] "
+                        "(default: the library's heights)")  # fmt: skip
     for name, v in (("w_xy", 0.0), ("w_z", 10.0), ("w_rot", 100.0), ("w_joint", 10.0), ("w_linvel", 1.0),
                     ("w_angvel", 1.0), ("w_jointvel", 0.1), ("w_u", 0.1)):  # fmt: skip
         p.add_argument("--" + name.replace("_", "-"), dest=name, type=float, default=v)
@@ -174,6 +177,8 @@ def main(argv=None) -> None:
         sl = lib.clip_slice(c)
         g = np.arange(sl.start, sl.stop - 1)
         qpos, qvel = lib.qpos_qvel(g)
+        if args.ground_mm is not None:
+            qpos[:, 2] -= foot_clearance(m, qpos) + 1e-3 * args.ground_mm
         _, qvel_next = lib.qpos_qvel(g + 1)
         if args.ff == "inverse":
             u_ff, root_res = dyn.inverse_targets(qpos, qvel, qvel_next)
@@ -200,7 +205,7 @@ def main(argv=None) -> None:
                 "tvlqr": tvlqr,
             }
             for pname, pol in policies.items():
-                r = simulate(dyn, lib, g0, g_end, pol, env_cfg)
+                r = simulate(dyn, lib, g0, g_end, pol, env_cfg, start=(qpos[k0], qvel[k0]))
                 rows.append({"clip": name, "start_frame": k0, "clip_s": (g_end - g0) * env_cfg.policy_dt,
                              "policy": pname, **r})  # fmt: skip
                 log.info("%-40s start %3d %-20s survival %.2f / %.2f s  joint err %.3f", name, k0, pname,
