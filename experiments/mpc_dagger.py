@@ -1,0 +1,317 @@
+"""DAgger with a sampling-MPC corrective expert (issue 17, closed loop): can the actor learn to balance?
+
+The one-step dynamics labels of ``warploco pretrain`` (and a time-varying LQR linearised at the reference,
+``experiments/tvlqr_probe.py``) do not balance: every such policy falls in about a second. A predictive-sampling
+MPC from the state the robot is actually in (:class:`BatchedMpc`: plans of PD targets around the reference's
+inverse-dynamics targets, rolled out in C MuJoCo on the env's own model, cheapest plan's first target applied)
+keeps walking clips up. This script distils it into the actor:
+
+1. start from an actor (``--init``: any ``actor.pt``, e.g. ``warploco pretrain``'s);
+2. each round: ``--envs`` C MuJoCo envs start at random training-clip frames; every step the MPC labels the
+   state the robot is in; the executed action is the MPC's with probability ``beta`` (1 in round 0, then
+   ``--beta``), else the actor's (DAgger); an env that falls or reaches its clip's end restarts elsewhere;
+3. after each round the actor is fitted (MSE on the action, Adam) to all labels so far;
+4. the closed-loop table (``warploco.imitation.closed_loop.measure``, held state at a fall) of zero action,
+   replay, extrapolate, the initial actor, the MPC expert itself and the distilled actor on the held-out and
+   training clips, both engines optional.
+
+    python experiments/mpc_dagger.py --motions lib.npz --init actor.pt --holdout NAME ... --out DIR
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import logging
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+log = logging.getLogger("mpc_dagger")
+
+
+def _up(quat: np.ndarray) -> np.ndarray:
+    w, x, y, z = np.moveaxis(quat / np.linalg.norm(quat, axis=-1, keepdims=True), -1, 0)
+    return np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], -1)
+
+
+class BatchedMpc:
+    """Predictive sampling for E envs at once: per env ``samples`` plans of PD targets ``u_ff(t + j) + o_j``
+    over ``horizon`` policy steps (``o`` piecewise constant over ``knot`` steps, Gaussian ``sigma`` [rad]
+    around the env's previous best plan shifted by one step; one plan is that previous best, one is ``u_ff``),
+    rolled out in C MuJoCo (:class:`warploco.imitation.diffsim.PdDynamics`, the env's model, every core); the
+    cheapest plan's first target is returned. ``u_ff``: inverse-dynamics PD targets of the reference.
+    Cost per step: ``w_q`` mean joint error^2 + 10 |up - up_ref|^2 + 10 (z - z_ref)^2 + 100 per fallen step."""
+
+    def __init__(self, lib, num_envs: int, env_cfg, *, samples=64, horizon=20, knot=5, sigma=0.1, w_q=10.0,
+                 seed=0):  # fmt: skip
+        from warploco import robot
+        from warploco.imitation import diffsim as DS
+        from warploco.imitation import pretrain as P
+
+        self.dyn = DS.PdDynamics(env_cfg)
+        frames = np.arange(lib.num_frames)
+        self.last = (lib.clip_start + lib.clip_length - 1)[P.clip_of(lib, frames)]
+        self.qpos_ref, qvel = lib.qpos_qvel(frames)
+        self.u_ff, _ = self.dyn.inverse_targets(self.qpos_ref, qvel, qvel[np.minimum(frames + 1, self.last)])
+        self.up_ref = _up(self.qpos_ref[:, 3:7])
+        self.n, self.h, self.knot, self.sigma, self.w_q = samples, horizon, knot, sigma, w_q
+        self.rng = np.random.default_rng(seed)
+        self.best = np.zeros((num_envs, horizon, robot.NUM_JOINTS))
+        tc = env_cfg.terminations
+        self.min_h, self.cos_max = tc.min_base_height, math.cos(tc.max_tilt)
+        self.q0 = robot.H1.default_joint_pos
+        self.scale, self.clip = env_cfg.control.action_scale, env_cfg.control.action_clip
+
+    def reset(self, envs: np.ndarray) -> None:
+        self.best[envs] = 0.0
+
+    def _clip_targets(self, t: np.ndarray) -> np.ndarray:
+        return self.q0 + self.scale * np.clip((t - self.q0) / self.scale, -self.clip, self.clip)
+
+    def __call__(self, frames: np.ndarray, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
+        e, n, h = len(frames), self.n, self.h
+        idx = np.minimum(frames[:, None] + np.arange(h)[None], self.last[frames][:, None])  # (E, H)
+        nk = -(-h // self.knot)
+        noise = self.sigma * self.rng.standard_normal((e, n, nk, self.u_ff.shape[1]))
+        off = self.best[:, None] + np.repeat(noise, self.knot, axis=2)[:, :, :h]  # (E, N, H, 19)
+        off[:, 0] = self.best
+        off[:, 1] = 0.0
+        x = np.repeat(qpos, n, axis=0)
+        v = np.repeat(qvel, n, axis=0)
+        cost = np.zeros(e * n)
+        for j in range(h):
+            tg = self._clip_targets(self.u_ff[idx[:, j]][:, None] + off[:, :, j]).reshape(e * n, -1)
+            x, v = self.dyn.step(x, v, tg)
+            r = np.repeat(np.minimum(idx[:, j] + 1, self.last[idx[:, j]]), n)
+            ok = np.isfinite(x).all(1) & np.isfinite(v).all(1)
+            x = np.where(ok[:, None], x, self.qpos_ref[r])
+            v = np.where(ok[:, None], v, 0.0)
+            up = _up(x[:, 3:7])
+            c = self.w_q * np.mean((x[:, 7:] - self.qpos_ref[r, 7:]) ** 2, 1)
+            c += 10.0 * np.sum((up - self.up_ref[r]) ** 2, 1) + 10.0 * (x[:, 2] - self.qpos_ref[r, 2]) ** 2
+            cost += c + 100.0 * ((x[:, 2] < self.min_h) | (up[:, 2] < self.cos_max) | ~ok)
+        b = np.argmin(cost.reshape(e, n), axis=1)
+        chosen = off[np.arange(e), b]  # (E, H, 19)
+        self.best = np.concatenate([chosen[:, 1:], chosen[:, -1:]], axis=1)
+        return self._clip_targets(self.u_ff[idx[:, 0]] + chosen[:, 0])
+
+
+class Collector:
+    """E C-MuJoCo envs on reference clips, observations as the env builds them, per-env restarts."""
+
+    def __init__(self, lib, clips: list[int], num_envs: int, env_cfg, *, goal_lookahead=5, seed=0):
+        from warploco.imitation import closed_loop as CL
+
+        self.lib, self.clips, self.env_cfg = lib, clips, env_cfg
+        self.roll = CL.MjReferenceRollout(lib, num_envs, env_cfg=env_cfg, goal_lookahead=goal_lookahead)
+        self.rng = np.random.default_rng(seed)
+        self.last = self.roll.last_frame.numpy()
+
+    def starts(self, k: int, min_remaining: int) -> np.ndarray:
+        return self.roll.sample_starts(self.clips, self.rng, min_remaining=min_remaining)[:k]
+
+    def start_all(self, min_remaining: int) -> None:
+        self.roll.start(self.starts(self.roll.num_envs, min_remaining))
+
+    def restart(self, envs: np.ndarray, min_remaining: int) -> None:
+        from warploco.imitation import pretrain as P
+
+        f = self.starts(len(envs), min_remaining)
+        qp, qv = self.lib.qpos_qvel(f)
+        r = self.roll
+        r.qpos[envs], r.qvel[envs] = qp, qv
+        r.last_action[envs] = P.reference_last_action(self.lib, f, r.action_scale)
+        fr = r._frame.numpy().copy()
+        fr[envs] = f
+        r._frame = torch.as_tensor(fr)
+
+
+def collect(col: Collector, mpc: BatchedMpc, actor, steps: int, beta: float, rng) -> dict:
+    """One DAgger round: ``steps`` steps of every env; returns obs, MPC actions, and the survival of this round's
+    executed policy (episode lengths of completed episodes)."""
+    from warploco import robot
+    from warploco.actor import act
+
+    r, ec = col.roll, col.env_cfg
+    q0, scale, clip = robot.H1.default_joint_pos, ec.control.action_scale, ec.control.action_clip
+    col.start_all(min_remaining=50)
+    mpc.reset(np.arange(r.num_envs))
+    ep = np.zeros(r.num_envs, np.int64)
+    obs_l, act_l, falls, lengths = [], [], 0, []
+    for _ in range(steps):
+        frames = r._frame.numpy().copy()
+        obs = r._obs()
+        a_mpc = (mpc(frames, r.qpos, r.qvel) - q0) / scale
+        obs_l.append(obs.numpy().copy())
+        act_l.append(a_mpc.astype(np.float32))
+        if beta < 1.0:
+            with torch.no_grad():
+                a_act = np.clip(act(actor, obs).double().numpy(), -clip, clip)
+            use = rng.random(r.num_envs) < beta
+            a = np.where(use[:, None], a_mpc, a_act)
+        else:
+            a = a_mpc
+        r.qpos, r.qvel = r.dyn.step(r.qpos, r.qvel, q0 + scale * a)
+        r.last_action = a
+        r._frame = torch.as_tensor(np.minimum(frames + 1, col.last[frames]))
+        ep += 1
+        fell = r.fallen().numpy()
+        done = fell | (r._frame.numpy() >= col.last[frames])
+        if done.any():
+            envs = np.nonzero(done)[0]
+            falls += int(fell.sum())
+            lengths += ep[envs].tolist()
+            ep[envs] = 0
+            col.restart(envs, min_remaining=50)
+            mpc.reset(envs)
+    mean_ep = float(np.mean(lengths) * ec.policy_dt) if lengths else None
+    return {"obs": np.concatenate(obs_l), "act": np.concatenate(act_l), "falls": falls, "episodes": len(lengths),
+            "mean_episode_s": mean_ep}  # fmt: skip
+
+
+def fit(actor, obs: np.ndarray, target: np.ndarray, *, epochs: int, lr: float, batch: int, seed: int) -> list[float]:
+    from warploco.actor import act
+
+    g = torch.Generator().manual_seed(seed)
+    o, t = torch.as_tensor(obs), torch.as_tensor(target)
+    params = [p for n, p in actor.named_parameters() if "obs_normalizer" not in n and p.requires_grad]
+    opt = torch.optim.Adam(params, lr=lr)
+    hist = []
+    for _ in range(epochs):
+        perm = torch.randperm(len(o), generator=g)
+        tot = 0.0
+        for s in range(0, len(o), batch):
+            i = perm[s : s + batch]
+            loss = (act(actor, o[i]) - t[i]).square().mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            tot += float(loss) * len(i)
+        hist.append(tot / len(o))
+    return hist
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--motions", type=Path, required=True)
+    p.add_argument("--init", type=Path, required=True, help="actor.pt to start from")
+    p.add_argument("--holdout", nargs="+", required=True, help="held-out clip names")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--rounds", type=int, default=3)
+    p.add_argument("--envs", type=int, default=32)
+    p.add_argument("--steps", type=int, default=100, help="steps per round and env")
+    p.add_argument("--beta", type=float, default=0.5, help="MPC share of executed actions after round 0")
+    p.add_argument("--epochs", type=int, default=30)
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--samples", type=int, default=64)
+    p.add_argument("--horizon", type=int, default=20)
+    p.add_argument("--eval-envs", type=int, default=32)
+    p.add_argument("--eval-horizon-s", type=float, default=6.0)
+    p.add_argument("--expert-eval-envs", type=int, default=8, help="envs per clip kind of the MPC expert's row "
+                   "(held-out clips only; ~0.25 s per step and env on 2 cores)")  # fmt: skip
+    p.add_argument("--engines", nargs="+", default=["mujoco"], choices=["mujoco", "warp"])
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s", datefmt="%H:%M:%S")
+
+    from warploco.actor import load_actor, save_actor
+    from warploco.config import EnvCfg
+    from warploco.imitation import closed_loop as CL
+    from warploco.imitation import pretrain as P
+    from warploco.rl.config import PolicyCfg
+
+    t_start = time.perf_counter()
+    env_cfg = EnvCfg()
+    lib = P.load_library(args.motions)
+    unknown = sorted(set(args.holdout) - set(lib.clip_names))
+    if unknown:
+        raise SystemExit(f"--holdout: unknown clips {unknown}; the library has {list(lib.clip_names)}")
+    train_clips = [c for c, n in enumerate(lib.clip_names) if n not in args.holdout]
+    actor0, ckpt = load_actor(args.init)
+    actor = copy.deepcopy(actor0)
+    mpc = BatchedMpc(lib, args.envs, env_cfg, samples=args.samples, horizon=args.horizon, seed=args.seed)
+    col = Collector(lib, train_clips, args.envs, env_cfg, seed=args.seed)
+    rng = np.random.default_rng(args.seed + 7)
+    obs_all, act_all, rounds = [], [], []
+    for k in range(args.rounds):
+        t0 = time.perf_counter()
+        beta = 1.0 if k == 0 else args.beta
+        res = collect(col, mpc, actor, args.steps, beta, rng)
+        obs_all.append(res["obs"])
+        act_all.append(res["act"])
+        hist = fit(actor, np.concatenate(obs_all), np.concatenate(act_all), epochs=args.epochs, lr=args.lr,
+                   batch=512, seed=args.seed + k)  # fmt: skip
+        rounds.append({"round": k, "beta": beta, "labels": int(sum(len(o) for o in obs_all)), "falls": res["falls"],
+                       "episodes": res["episodes"], "mean_episode_s": res["mean_episode_s"],
+                       "fit_first": hist[0], "fit_last": hist[-1], "wall_s": time.perf_counter() - t0})  # fmt: skip
+        rd = rounds[-1]
+        log.info("round %d (beta %.2f): %d labels, %d falls in %d episodes, fit %.4f -> %.4f, %.0f s", k, beta,
+                 rd["labels"], res["falls"], res["episodes"], hist[0], hist[-1], rd["wall_s"])  # fmt: skip
+    args.out.mkdir(parents=True, exist_ok=True)
+    policy_cfg = PolicyCfg(**ckpt["policy_cfg"]) if isinstance(ckpt.get("policy_cfg"), dict) else PolicyCfg()
+    meta = {"script": "experiments/mpc_dagger.py", "args": {k: str(v) for k, v in vars(args).items()},
+            "rounds": rounds, "init": str(args.init)}  # fmt: skip
+    save_actor(args.out / "actor_mpc_dagger.pt", actor, policy_cfg=policy_cfg, env_cfg=env_cfg, meta=meta)
+
+    # closed loop: the baselines, the initial actor, the MPC expert and the distilled actor
+    cfg = CL.ClosedLoopCfg(num_envs=args.eval_envs, horizon_s=args.eval_horizon_s, seed=args.seed + 1000)
+    tables = {}
+    for engine in args.engines:
+        for split, names in (("heldout", list(args.holdout)), ("train", [lib.clip_names[c] for c in train_clips])):
+            rows = CL.measure(lib, {"init_actor": actor0, "mpc_dagger_actor": actor}, cfg, clips=names,
+                              engine=engine, env_cfg=env_cfg)  # fmt: skip
+            tables[f"{engine}_{split}"] = rows
+            print(CL.format_table(rows, title=f"{engine}, {split} clips"))
+    if "mujoco" in args.engines and args.expert_eval_envs > 0:  # the expert itself (it plans in C MuJoCo)
+        ecfg = CL.ClosedLoopCfg(num_envs=args.expert_eval_envs, horizon_s=args.eval_horizon_s, seed=args.seed + 1000)
+        tables["mujoco_heldout"] += mpc_rows(lib, list(args.holdout), ecfg, env_cfg, args)
+    report = {"rounds": rounds, "tables": tables, "wall_s": time.perf_counter() - t_start, "meta": meta}
+    (args.out / "mpc_dagger.json").write_text(json.dumps(report, indent=1, default=float))
+    print(f"{'table':<16} {'kind':<10} {'policy':<18} {'survival mean [s]':>17} {'finished':>9} {'joint err':>10}")
+    for name, rows in tables.items():
+        for r in rows:
+            print(f"{name:<16} {r['kind']:<10} {r['policy']:<18} {r['survival_mean_s']:>17.2f} "
+                  f"{r['finished_frac']:>9.2f} {r['joint_err']:>10.3f}")  # fmt: skip
+
+
+def mpc_rows(lib, names, cfg, env_cfg, args) -> list[dict]:
+    """The MPC expert as a row of the C MuJoCo table (same starts, horizon and held errors as ``measure``)."""
+    from warploco import robot
+    from warploco.imitation import closed_loop as CL
+
+    rows = []
+    dt = env_cfg.policy_dt
+    steps = max(1, int(round(cfg.horizon_s / dt)))
+    by_kind: dict[str, list[int]] = {}
+    for n in names:
+        c = lib.clip_names.index(n)
+        by_kind.setdefault(CL.clip_kind(lib, c), []).append(c)
+    roll = CL.MjReferenceRollout(lib, cfg.num_envs, env_cfg=env_cfg, goal_lookahead=cfg.goal_lookahead)
+    mpc = BatchedMpc(lib, cfg.num_envs, env_cfg, samples=args.samples, horizon=args.horizon, seed=args.seed + 99)
+    q0, scale = robot.H1.default_joint_pos, env_cfg.control.action_scale
+
+    def policy(obs):
+        return torch.as_tensor((mpc(roll._frame.numpy(), roll.qpos, roll.qvel) - q0) / scale)
+
+    for kind in CL.KINDS:
+        if kind not in by_kind:
+            continue
+        cl = by_kind[kind]
+        starts = roll.sample_starts(cl, np.random.default_rng(cfg.seed), min_remaining=steps)
+        roll.start(starts)
+        mpc.reset(np.arange(cfg.num_envs))
+        row = CL._row("mpc_expert", kind, roll.run(policy, steps), dt, [lib.clip_names[c] for c in cl])
+        row["engine"] = "mujoco"
+        rows.append(row)
+        log.info("closed loop %-10s mpc_expert survival %.2f s, finished %.2f, joint err %.3f rad", kind,
+                 row["survival_mean_s"], row["finished_frac"], row["joint_err"])  # fmt: skip
+    return rows
+
+
+if __name__ == "__main__":
+    main()
