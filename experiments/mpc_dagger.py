@@ -44,11 +44,12 @@ class BatchedMpc:
     over ``horizon`` policy steps (``o`` piecewise constant over ``knot`` steps, Gaussian ``sigma`` [rad]
     around the env's previous best plan shifted by one step; one plan is that previous best, one is ``u_ff``),
     rolled out in C MuJoCo (:class:`warploco.imitation.diffsim.PdDynamics`, the env's model, every core); the
-    cheapest plan's first target is returned. ``u_ff``: inverse-dynamics PD targets of the reference.
+    cheapest plan's first target is returned (``temperature`` > 0: MPPI's cost-weighted mean of the plans).
+    ``u_ff``: inverse-dynamics PD targets of the reference.
     Cost per step: ``w_q`` mean joint error^2 + 10 |up - up_ref|^2 + 10 (z - z_ref)^2 + 100 per fallen step."""
 
     def __init__(self, lib, num_envs: int, env_cfg, *, samples=64, horizon=20, knot=5, sigma=0.1, w_q=10.0,
-                 seed=0):  # fmt: skip
+                 temperature=0.0, seed=0):  # fmt: skip
         from warploco import robot
         from warploco.imitation import diffsim as DS
         from warploco.imitation import pretrain as P
@@ -60,6 +61,7 @@ class BatchedMpc:
         self.u_ff, _ = self.dyn.inverse_targets(self.qpos_ref, qvel, qvel[np.minimum(frames + 1, self.last)])
         self.up_ref = _up(self.qpos_ref[:, 3:7])
         self.n, self.h, self.knot, self.sigma, self.w_q = samples, horizon, knot, sigma, w_q
+        self.temperature = temperature
         self.rng = np.random.default_rng(seed)
         self.best = np.zeros((num_envs, horizon, robot.NUM_JOINTS))
         tc = env_cfg.terminations
@@ -95,8 +97,14 @@ class BatchedMpc:
             c = self.w_q * np.mean((x[:, 7:] - self.qpos_ref[r, 7:]) ** 2, 1)
             c += 10.0 * np.sum((up - self.up_ref[r]) ** 2, 1) + 10.0 * (x[:, 2] - self.qpos_ref[r, 2]) ** 2
             cost += c + 100.0 * ((x[:, 2] < self.min_h) | (up[:, 2] < self.cos_max) | ~ok)
-        b = np.argmin(cost.reshape(e, n), axis=1)
-        chosen = off[np.arange(e), b]  # (E, H, 19)
+        cost = cost.reshape(e, n)
+        if self.temperature > 0:  # MPPI: plans weighted by exp(-cost / (temperature * spread)), smoother labels
+            c = cost - cost.min(1, keepdims=True)
+            spread = np.maximum(np.std(c, axis=1, keepdims=True), 1e-9)
+            w = np.exp(-c / (self.temperature * spread))
+            chosen = np.einsum("en,enhj->ehj", w / w.sum(1, keepdims=True), off)
+        else:
+            chosen = off[np.arange(e), np.argmin(cost, axis=1)]  # (E, H, 19)
         self.best = np.concatenate([chosen[:, 1:], chosen[:, -1:]], axis=1)
         return self._clip_targets(self.u_ff[idx[:, 0]] + chosen[:, 0])
 
@@ -191,7 +199,7 @@ def fit(actor, obs: np.ndarray, target: np.ndarray, *, epochs: int, lr: float, b
             opt.zero_grad()
             loss.backward()
             opt.step()
-            tot += float(loss) * len(i)
+            tot += float(loss.detach()) * len(i)
         hist.append(tot / len(o))
     return hist
 
@@ -209,6 +217,8 @@ def main(argv=None) -> None:
     p.add_argument("--epochs", type=int, default=30)
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--samples", type=int, default=64)
+    p.add_argument("--temperature", type=float, default=0.0, help="MPPI temperature (x the cost spread); 0: argmin")
+    p.add_argument("--beta-decay", type=float, default=1.0, help="beta of round k >= 1: beta * beta_decay^(k-1)")
     p.add_argument("--horizon", type=int, default=20)
     p.add_argument("--eval-envs", type=int, default=32)
     p.add_argument("--eval-horizon-s", type=float, default=6.0)
@@ -234,13 +244,14 @@ def main(argv=None) -> None:
     train_clips = [c for c, n in enumerate(lib.clip_names) if n not in args.holdout]
     actor0, ckpt = load_actor(args.init)
     actor = copy.deepcopy(actor0)
-    mpc = BatchedMpc(lib, args.envs, env_cfg, samples=args.samples, horizon=args.horizon, seed=args.seed)
+    mpc = BatchedMpc(lib, args.envs, env_cfg, samples=args.samples, horizon=args.horizon,
+                     temperature=args.temperature, seed=args.seed)  # fmt: skip
     col = Collector(lib, train_clips, args.envs, env_cfg, seed=args.seed)
     rng = np.random.default_rng(args.seed + 7)
     obs_all, act_all, rounds = [], [], []
     for k in range(args.rounds):
         t0 = time.perf_counter()
-        beta = 1.0 if k == 0 else args.beta
+        beta = 1.0 if k == 0 else args.beta * args.beta_decay ** (k - 1)
         res = collect(col, mpc, actor, args.steps, beta, rng)
         obs_all.append(res["obs"])
         act_all.append(res["act"])
@@ -292,7 +303,8 @@ def mpc_rows(lib, names, cfg, env_cfg, args) -> list[dict]:
         c = lib.clip_names.index(n)
         by_kind.setdefault(CL.clip_kind(lib, c), []).append(c)
     roll = CL.MjReferenceRollout(lib, cfg.num_envs, env_cfg=env_cfg, goal_lookahead=cfg.goal_lookahead)
-    mpc = BatchedMpc(lib, cfg.num_envs, env_cfg, samples=args.samples, horizon=args.horizon, seed=args.seed + 99)
+    mpc = BatchedMpc(lib, cfg.num_envs, env_cfg, samples=args.samples, horizon=args.horizon,
+                     temperature=args.temperature, seed=args.seed + 99)  # fmt: skip
     q0, scale = robot.H1.default_joint_pos, env_cfg.control.action_scale
 
     def policy(obs):
