@@ -4,7 +4,7 @@ The one-step dynamics labels of ``warploco pretrain`` (and a time-varying LQR li
 ``experiments/tvlqr_probe.py``) do not balance: every such policy falls in about a second. A predictive-sampling
 MPC from the state the robot is actually in (:class:`BatchedMpc`: plans of PD targets around the reference's
 inverse-dynamics targets, rolled out in C MuJoCo on the env's own model, cheapest plan's first target applied)
-keeps walking clips up. This script distils it into the actor:
+keeps walking clips up (:class:`warploco.imitation.mpc.BatchedMpc`). This script distils it into the actor:
 
 1. start from an actor (``--init``: any ``actor.pt``, e.g. ``warploco pretrain``'s);
 2. each round: ``--envs`` C MuJoCo envs start at random training-clip frames; every step the MPC labels the
@@ -24,7 +24,6 @@ import argparse
 import copy
 import json
 import logging
-import math
 import time
 from pathlib import Path
 
@@ -32,81 +31,6 @@ import numpy as np
 import torch
 
 log = logging.getLogger("mpc_dagger")
-
-
-def _up(quat: np.ndarray) -> np.ndarray:
-    w, x, y, z = np.moveaxis(quat / np.linalg.norm(quat, axis=-1, keepdims=True), -1, 0)
-    return np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], -1)
-
-
-class BatchedMpc:
-    """Predictive sampling for E envs at once: per env ``samples`` plans of PD targets ``u_ff(t + j) + o_j``
-    over ``horizon`` policy steps (``o`` piecewise constant over ``knot`` steps, Gaussian ``sigma`` [rad]
-    around the env's previous best plan shifted by one step; one plan is that previous best, one is ``u_ff``),
-    rolled out in C MuJoCo (:class:`warploco.imitation.diffsim.PdDynamics`, the env's model, every core); the
-    cheapest plan's first target is returned (``temperature`` > 0: MPPI's cost-weighted mean of the plans).
-    ``u_ff``: inverse-dynamics PD targets of the reference.
-    Cost per step: ``w_q`` mean joint error^2 + 10 |up - up_ref|^2 + 10 (z - z_ref)^2 + 100 per fallen step."""
-
-    def __init__(self, lib, num_envs: int, env_cfg, *, samples=64, horizon=20, knot=5, sigma=0.1, w_q=10.0,
-                 temperature=0.0, seed=0):  # fmt: skip
-        from warploco import robot
-        from warploco.imitation import diffsim as DS
-        from warploco.imitation import pretrain as P
-
-        self.dyn = DS.PdDynamics(env_cfg)
-        frames = np.arange(lib.num_frames)
-        self.last = (lib.clip_start + lib.clip_length - 1)[P.clip_of(lib, frames)]
-        self.qpos_ref, qvel = lib.qpos_qvel(frames)
-        self.u_ff, _ = self.dyn.inverse_targets(self.qpos_ref, qvel, qvel[np.minimum(frames + 1, self.last)])
-        self.up_ref = _up(self.qpos_ref[:, 3:7])
-        self.n, self.h, self.knot, self.sigma, self.w_q = samples, horizon, knot, sigma, w_q
-        self.temperature = temperature
-        self.rng = np.random.default_rng(seed)
-        self.best = np.zeros((num_envs, horizon, robot.NUM_JOINTS))
-        tc = env_cfg.terminations
-        self.min_h, self.cos_max = tc.min_base_height, math.cos(tc.max_tilt)
-        self.q0 = robot.H1.default_joint_pos
-        self.scale, self.clip = env_cfg.control.action_scale, env_cfg.control.action_clip
-
-    def reset(self, envs: np.ndarray) -> None:
-        self.best[envs] = 0.0
-
-    def _clip_targets(self, t: np.ndarray) -> np.ndarray:
-        return self.q0 + self.scale * np.clip((t - self.q0) / self.scale, -self.clip, self.clip)
-
-    def __call__(self, frames: np.ndarray, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
-        e, n, h = len(frames), self.n, self.h
-        idx = np.minimum(frames[:, None] + np.arange(h)[None], self.last[frames][:, None])  # (E, H)
-        nk = -(-h // self.knot)
-        noise = self.sigma * self.rng.standard_normal((e, n, nk, self.u_ff.shape[1]))
-        off = self.best[:, None] + np.repeat(noise, self.knot, axis=2)[:, :, :h]  # (E, N, H, 19)
-        off[:, 0] = self.best
-        off[:, 1] = 0.0
-        x = np.repeat(qpos, n, axis=0)
-        v = np.repeat(qvel, n, axis=0)
-        cost = np.zeros(e * n)
-        for j in range(h):
-            tg = self._clip_targets(self.u_ff[idx[:, j]][:, None] + off[:, :, j]).reshape(e * n, -1)
-            x, v = self.dyn.step(x, v, tg)
-            r = np.repeat(np.minimum(idx[:, j] + 1, self.last[idx[:, j]]), n)
-            ok = np.isfinite(x).all(1) & np.isfinite(v).all(1)
-            x = np.where(ok[:, None], x, self.qpos_ref[r])
-            v = np.where(ok[:, None], v, 0.0)
-            up = _up(x[:, 3:7])
-            c = self.w_q * np.mean((x[:, 7:] - self.qpos_ref[r, 7:]) ** 2, 1)
-            c += 10.0 * np.sum((up - self.up_ref[r]) ** 2, 1) + 10.0 * (x[:, 2] - self.qpos_ref[r, 2]) ** 2
-            cost += c + 100.0 * ((x[:, 2] < self.min_h) | (up[:, 2] < self.cos_max) | ~ok)
-        cost = cost.reshape(e, n)
-        if self.temperature > 0:  # MPPI: plans weighted by exp(-cost / (temperature * spread)), smoother labels
-            c = cost - cost.min(1, keepdims=True)
-            spread = np.maximum(np.std(c, axis=1, keepdims=True), 1e-9)
-            w = np.exp(-c / (self.temperature * spread))
-            chosen = np.einsum("en,enhj->ehj", w / w.sum(1, keepdims=True), off)
-        else:
-            chosen = off[np.arange(e), np.argmin(cost, axis=1)]  # (E, H, 19)
-        self.best = np.concatenate([chosen[:, 1:], chosen[:, -1:]], axis=1)
-        return self._clip_targets(self.u_ff[idx[:, 0]] + chosen[:, 0])
 
 
 class Collector:
@@ -139,7 +63,7 @@ class Collector:
         r._frame = torch.as_tensor(fr)
 
 
-def collect(col: Collector, mpc: BatchedMpc, actor, steps: int, beta: float, rng) -> dict:
+def collect(col: Collector, mpc, actor, steps: int, beta: float, rng) -> dict:
     """One DAgger round: ``steps`` steps of every env; returns obs, MPC actions, and the survival of this round's
     executed policy (episode lengths of completed episodes)."""
     from warploco import robot
@@ -225,6 +149,8 @@ def main(argv=None) -> None:
     p.add_argument("--expert-eval-envs", type=int, default=8, help="envs per clip kind of the MPC expert's row "
                    "(held-out clips only; ~0.25 s per step and env on 2 cores)")  # fmt: skip
     p.add_argument("--engines", nargs="+", default=["mujoco"], choices=["mujoco", "warp"])
+    p.add_argument("--backend", choices=["mujoco", "warp"], default="mujoco", help="the MPC's rollouts")
+    p.add_argument("--device", default="cpu", help="Warp device of --backend warp (cuda:0 on a GPU)")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s", datefmt="%H:%M:%S")
@@ -244,8 +170,7 @@ def main(argv=None) -> None:
     train_clips = [c for c, n in enumerate(lib.clip_names) if n not in args.holdout]
     actor0, ckpt = load_actor(args.init)
     actor = copy.deepcopy(actor0)
-    mpc = BatchedMpc(lib, args.envs, env_cfg, samples=args.samples, horizon=args.horizon,
-                     temperature=args.temperature, seed=args.seed)  # fmt: skip
+    mpc = make_mpc(lib, args.envs, env_cfg, args, seed=args.seed)
     col = Collector(lib, train_clips, args.envs, env_cfg, seed=args.seed)
     rng = np.random.default_rng(args.seed + 7)
     obs_all, act_all, rounds = [], [], []
@@ -290,6 +215,13 @@ def main(argv=None) -> None:
                   f"{r['finished_frac']:>9.2f} {r['joint_err']:>10.3f}")  # fmt: skip
 
 
+def make_mpc(lib, num_envs: int, env_cfg, args, *, seed: int):
+    from warploco.imitation import mpc as M
+
+    cfg = M.MpcCfg(samples=args.samples, horizon=args.horizon, temperature=args.temperature, seed=seed)
+    return M.BatchedMpc(lib, num_envs, env_cfg, cfg, backend=args.backend, device=args.device)
+
+
 def mpc_rows(lib, names, cfg, env_cfg, args) -> list[dict]:
     """The MPC expert as a row of the C MuJoCo table (same starts, horizon and held errors as ``measure``)."""
     from warploco import robot
@@ -303,8 +235,7 @@ def mpc_rows(lib, names, cfg, env_cfg, args) -> list[dict]:
         c = lib.clip_names.index(n)
         by_kind.setdefault(CL.clip_kind(lib, c), []).append(c)
     roll = CL.MjReferenceRollout(lib, cfg.num_envs, env_cfg=env_cfg, goal_lookahead=cfg.goal_lookahead)
-    mpc = BatchedMpc(lib, cfg.num_envs, env_cfg, samples=args.samples, horizon=args.horizon,
-                     temperature=args.temperature, seed=args.seed + 99)  # fmt: skip
+    mpc = make_mpc(lib, cfg.num_envs, env_cfg, args, seed=args.seed + 99)
     q0, scale = robot.H1.default_joint_pos, env_cfg.control.action_scale
 
     def policy(obs):

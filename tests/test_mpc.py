@@ -1,0 +1,92 @@
+"""The sampling-MPC corrective expert (warploco.imitation.mpc): both rollout backends agree, and the expert
+keeps a real CMU walk up where zero action, replay and the inverse-dynamics targets fall."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from warploco import robot
+from warploco.config import EnvCfg
+from warploco.imitation import mpc as M
+
+
+@pytest.fixture(scope="module")
+def cmu_lib():
+    """The two committed CMU BVH clips (real motion capture), retargeted on the CPU (a few seconds)."""
+    from warploco.imitation import default_set, retarget
+
+    return retarget.retarget_files(default_set.default_clip_files(), device="cpu", strict=True).library
+
+
+def _walk(lib):
+    c = [i for i, n in enumerate(lib.clip_names) if n.startswith("cmu_02")][0]
+    return int(lib.clip_start[c])
+
+
+def _survival(lib, policy, g0: int, steps: int, env_cfg: EnvCfg) -> int:
+    """Policy steps before the env's fall termination (``steps`` if none), C MuJoCo."""
+    from warploco.imitation import diffsim as DS
+
+    dyn = DS.PdDynamics(env_cfg, nthread=1)
+    tc = env_cfg.terminations
+    qpos, qvel = lib.qpos_qvel(np.array([g0]))
+    for k in range(steps):
+        qpos, qvel = dyn.step(qpos, qvel, policy(g0 + k, qpos, qvel)[None])
+        q = qpos[0, 3:7] / np.linalg.norm(qpos[0, 3:7])
+        if qpos[0, 2] < tc.min_base_height or 1 - 2 * (q[1] ** 2 + q[2] ** 2) < math.cos(tc.max_tilt):
+            return k + 1
+    return steps
+
+
+def test_expert_keeps_a_cmu_walk_up_where_the_parameter_free_policies_fall(cmu_lib):
+    env_cfg = EnvCfg()
+    # 1.2 s of cmu_02_01 from its first frame. Measured with this small planner (32 plans x 0.2 s): seeds 0, 1, 2
+    # stay up 95, 65, 67 steps; zero action falls after 40, replay after 49.
+    g0, steps = _walk(cmu_lib), 60
+    expert = M.BatchedMpc(cmu_lib, 1, env_cfg, M.MpcCfg(samples=32, horizon=10, seed=0))
+    q0 = robot.H1.default_joint_pos
+    u_ff = expert.u_ff.numpy()
+    rows = {
+        "zero_action": _survival(cmu_lib, lambda g, qp, qv: q0, g0, steps, env_cfg),
+        "replay": _survival(cmu_lib, lambda g, qp, qv: cmu_lib.q[g + 1], g0, steps, env_cfg),
+        "inverse_dynamics": _survival(cmu_lib, lambda g, qp, qv: u_ff[g], g0, steps, env_cfg),
+        "mpc": _survival(cmu_lib, lambda g, qp, qv: expert([g], qp, qv)[0], g0, steps, env_cfg),
+    }
+    assert rows["mpc"] == steps, rows
+    for name in ("zero_action", "replay", "inverse_dynamics"):
+        assert rows[name] < 55, rows  # each falls within 1.1 s
+
+
+def test_warp_rollouts_equal_c_mujoco(cmu_lib, cpu):
+    """Same model, same PD, same contacts: one policy step of MuJoCo Warp (float32) from 4 reference states
+    with perturbed targets lands where C MuJoCo's does."""
+    env_cfg = EnvCfg()
+    g = _walk(cmu_lib) + np.array([0, 10, 20, 30])
+    qpos, qvel = cmu_lib.qpos_qvel(g)
+    rng = np.random.default_rng(0)
+    target = cmu_lib.q[g + 1] + rng.normal(0, 0.05, (4, robot.NUM_JOINTS))
+    c = M.MujocoRollouts(env_cfg)
+    w = M.WarpRollouts(env_cfg, 4, "cpu")
+    t = lambda x: torch.as_tensor(x)  # noqa: E731
+    qp_c, qv_c = c.step(t(qpos), t(qvel), t(target))
+    qp_w, qv_w = w.step(t(qpos).float(), t(qvel).float(), t(target).float())
+    assert (qp_w.double() - qp_c).abs().max() < 2e-3
+    assert (qv_w.double() - qv_c).abs().max() < 0.1 * qv_c.abs().max()
+    # and a different target moves the Warp result (the ctrl is read)
+    qp_w2, _ = w.step(t(qpos).float(), t(qvel).float(), t(target + 0.2).float())
+    assert (qp_w2 - qp_w).abs().max() > 1e-3
+
+
+def test_bad_configuration_is_refused(cmu_lib):
+    with pytest.raises(ValueError, match="samples"):
+        M.BatchedMpc(cmu_lib, 1, cfg=M.MpcCfg(samples=1))
+    with pytest.raises(ValueError, match="backend"):
+        M.BatchedMpc(cmu_lib, 1, backend="bullet")
+    expert = M.BatchedMpc(cmu_lib, 2, cfg=M.MpcCfg(samples=2, horizon=1))
+    qpos, qvel = cmu_lib.qpos_qvel(np.array([0]))
+    with pytest.raises(ValueError, match="1 states for 2 envs"):
+        expert([0], qpos, qvel)

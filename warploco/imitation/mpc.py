@@ -1,0 +1,206 @@
+"""A corrective expert that balances: predictive-sampling MPC from the state the robot is in (issue 17).
+
+One-step dynamics labels (:func:`warploco.imitation.diffsim.expert_targets`) and a time-varying LQR
+linearised at the reference (``experiments/tvlqr_probe.py``) do not keep the H1 up: the reference states are
+out of contact, and one policy step (20 ms) is too short to see a fall coming. :class:`BatchedMpc` plans
+``horizon`` policy steps ahead from each env's *current* state: ``samples`` plans of PD targets
+``u_ff(t + j) + o_j`` (``u_ff``: the reference's inverse-dynamics targets; ``o`` piecewise constant over
+``knot`` steps, Gaussian ``sigma`` around the env's previous best plan shifted by one step; one plan is that
+previous best, one is ``u_ff`` itself), rolls them all out through the env's model, and returns the first
+target of the cheapest plan (``temperature`` > 0: MPPI's cost-weighted mean). Cost per step::
+
+    w_q mean_j (q_j - q_ref_j)^2 + w_up |up - up_ref|^2 + w_z (z - z_ref)^2 + w_fall [fallen]
+
+Rollouts run on one of two backends with the same model (the env's, PD as position actuators with the
+torque clamp, :class:`~warploco.imitation.diffsim.PdDynamics`): ``"mujoco"`` (C MuJoCo,
+``mujoco.rollout`` on every core, float64) or ``"warp"`` (MuJoCo Warp, all ``envs x samples`` worlds in one
+batch on any Warp device: the GPU path). ``tests/test_mpc.py`` checks that both give the same rollouts and
+that the expert keeps a real CMU walk up where zero action falls; measured closed-loop tables are in
+``experiments/results/2026-12-20-issue17-mpc-dagger-cpu/``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from warploco import robot
+from warploco.config import EnvCfg
+
+
+@dataclass(kw_only=True)
+class MpcCfg:
+    samples: int = 64
+    """Plans per env and step."""
+    horizon: int = 20
+    """Policy steps per plan."""
+    knot: int = 5
+    """Policy steps per piecewise-constant offset."""
+    sigma: float = 0.1
+    """Offset noise [rad]."""
+    temperature: float = 0.0
+    """0: the cheapest plan; > 0: MPPI weights ``exp(-cost / (temperature * std(cost)))``."""
+    w_q: float = 10.0
+    w_up: float = 10.0
+    w_z: float = 10.0
+    w_fall: float = 100.0
+    seed: int = 0
+
+    def validate(self) -> None:
+        for name in ("samples", "horizon", "knot"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"MpcCfg.{name} must be >= 1, got {getattr(self, name)}")
+        if self.samples < 2:
+            raise ValueError(f"MpcCfg.samples must be >= 2 (the previous plan and u_ff), got {self.samples}")
+        if not (self.sigma >= 0 and self.temperature >= 0):
+            raise ValueError(f"MpcCfg: sigma and temperature must be >= 0, got {self.sigma}, {self.temperature}")
+
+
+class MujocoRollouts:
+    """C MuJoCo backend (float64, every core)."""
+
+    def __init__(self, env_cfg: EnvCfg):
+        from warploco.imitation import diffsim as DS
+
+        self.dyn = DS.PdDynamics(env_cfg)
+        self.device = torch.device("cpu")
+        self.dtype = torch.float64
+
+    def step(self, qpos: torch.Tensor, qvel: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        qp, qv = self.dyn.step(qpos.numpy(), qvel.numpy(), target.numpy())
+        return torch.from_numpy(qp), torch.from_numpy(qv)
+
+
+class WarpRollouts:
+    """MuJoCo Warp backend: one batch of ``batch`` worlds on ``device`` (float32), the same model as
+    :class:`MujocoRollouts`; every policy step starts with a cold constraint-solver warm start, as C MuJoCo's
+    rollouts do."""
+
+    def __init__(self, env_cfg: EnvCfg, batch: int, device: str):
+        import mujoco
+        import mujoco_warp as mjw
+
+        from warploco.imitation import diffsim as DS
+        from warploco.warp_setup import init_warp
+
+        wp = init_warp()
+        self.wp, self.mjw = wp, mjw
+        mjm = DS.PdDynamics(env_cfg, nthread=1).model
+        self.decimation = env_cfg.sim.decimation
+        self.wdev = wp.get_device(device)
+        self.batch = batch
+        with wp.ScopedDevice(self.wdev):
+            self.m = mjw.put_model(mjm)
+            self.d = mjw.put_data(mjm, mujoco.MjData(mjm), nworld=batch, nconmax=env_cfg.sim.nconmax,
+                                  njmax=env_cfg.sim.njmax)  # fmt: skip
+        self.qpos, self.qvel = wp.to_torch(self.d.qpos), wp.to_torch(self.d.qvel)
+        self.ctrl, self.warm = wp.to_torch(self.d.ctrl), wp.to_torch(self.d.qacc_warmstart)
+        self.device = self.qpos.device
+        self.dtype = torch.float32
+
+    def step(self, qpos: torch.Tensor, qvel: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        n = len(qpos)
+        if n > self.batch:
+            raise ValueError(f"WarpRollouts: {n} states for a batch of {self.batch} worlds")
+        self.qpos[:n] = qpos
+        self.qvel[:n] = qvel
+        self.ctrl[:n] = target
+        self.warm.zero_()
+        with self.wp.ScopedDevice(self.wdev):
+            for _ in range(self.decimation):
+                self.mjw.step(self.m, self.d)
+        return self.qpos[:n].clone(), self.qvel[:n].clone()
+
+
+def _up(quat: torch.Tensor) -> torch.Tensor:
+    q = quat / quat.norm(dim=-1, keepdim=True)
+    w, x, y, z = q.unbind(-1)
+    return torch.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], -1)
+
+
+class BatchedMpc:
+    """The expert for ``num_envs`` envs on a motion library (see the module docstring)."""
+
+    def __init__(self, lib, num_envs: int, env_cfg: EnvCfg | None = None, cfg: MpcCfg | None = None, *,
+                 backend: str = "mujoco", device: str = "cpu"):  # fmt: skip
+        from warploco.imitation import diffsim as DS
+        from warploco.imitation import pretrain as P
+
+        self.cfg = cfg = cfg or MpcCfg()
+        cfg.validate()
+        env_cfg = env_cfg or EnvCfg()
+        if backend == "mujoco":
+            self.sim = MujocoRollouts(env_cfg)
+        elif backend == "warp":
+            self.sim = WarpRollouts(env_cfg, num_envs * cfg.samples, device)
+        else:
+            raise ValueError(f"BatchedMpc: backend {backend!r}: expected 'mujoco' or 'warp'")
+        dev, dt = self.sim.device, self.sim.dtype
+        frames = np.arange(lib.num_frames)
+        last = (lib.clip_start + lib.clip_length - 1)[P.clip_of(lib, frames)]
+        qpos, qvel = lib.qpos_qvel(frames)
+        u_ff, _ = DS.PdDynamics(env_cfg, nthread=1).inverse_targets(qpos, qvel, qvel[np.minimum(frames + 1, last)])
+        t = lambda x, d=dt: torch.as_tensor(np.asarray(x), dtype=d, device=dev)  # noqa: E731
+        self.last, self.qpos_ref, self.u_ff = t(last, torch.int64), t(qpos), t(u_ff)
+        self.up_ref = _up(self.qpos_ref[:, 3:7])
+        self.num_envs = num_envs
+        self.gen = torch.Generator(device=dev).manual_seed(cfg.seed)
+        self.best = torch.zeros(num_envs, cfg.horizon, robot.NUM_JOINTS, dtype=dt, device=dev)
+        tc = env_cfg.terminations
+        self.min_h, self.cos_max = tc.min_base_height, math.cos(tc.max_tilt)
+        self.q0 = t(robot.H1.default_joint_pos)
+        self.scale, self.clip = env_cfg.control.action_scale, env_cfg.control.action_clip
+
+    def reset(self, envs=None) -> None:
+        """Forget the previous plans of ``envs`` (all by default): after a restart."""
+        if envs is None:
+            self.best.zero_()
+        else:
+            self.best[torch.as_tensor(np.asarray(envs), device=self.best.device)] = 0.0
+
+    def _clip_targets(self, target: torch.Tensor) -> torch.Tensor:
+        return self.q0 + self.scale * torch.clamp((target - self.q0) / self.scale, -self.clip, self.clip)
+
+    @torch.no_grad()
+    def __call__(self, frames, qpos, qvel) -> np.ndarray:
+        """PD targets (E, 19) for envs in states ``qpos`` (E, 26), ``qvel`` (E, 25) at global ``frames`` (E,)."""
+        c, dev, dt = self.cfg, self.sim.device, self.sim.dtype
+        f = torch.as_tensor(np.asarray(frames), dtype=torch.int64, device=dev)
+        e, n, h = len(f), c.samples, c.horizon
+        if e != self.num_envs:
+            raise ValueError(f"BatchedMpc: {e} states for {self.num_envs} envs")
+        idx = torch.minimum(f[:, None] + torch.arange(h, device=dev)[None], self.last[f][:, None])  # (E, H)
+        nk = -(-h // c.knot)
+        noise = c.sigma * torch.randn(e, n, nk, robot.NUM_JOINTS, generator=self.gen, device=dev, dtype=dt)
+        off = self.best[:, None] + noise.repeat_interleave(c.knot, dim=2)[:, :, :h]  # (E, N, H, 19)
+        off[:, 0] = self.best
+        off[:, 1] = 0.0
+        x = torch.as_tensor(np.asarray(qpos), dtype=dt, device=dev).repeat_interleave(n, 0)
+        v = torch.as_tensor(np.asarray(qvel), dtype=dt, device=dev).repeat_interleave(n, 0)
+        cost = torch.zeros(e * n, dtype=dt, device=dev)
+        for j in range(h):
+            tg = self._clip_targets(self.u_ff[idx[:, j]][:, None] + off[:, :, j]).reshape(e * n, -1)
+            x, v = self.sim.step(x, v, tg)
+            r = torch.minimum(idx[:, j] + 1, self.last[idx[:, j]]).repeat_interleave(n)
+            ok = torch.isfinite(x).all(1) & torch.isfinite(v).all(1)
+            x = torch.where(ok[:, None], x, self.qpos_ref[r])
+            v = torch.where(ok[:, None], v, torch.zeros_like(v))
+            up = _up(x[:, 3:7])
+            fallen = (x[:, 2] < self.min_h) | (up[:, 2] < self.cos_max) | ~ok
+            cost += (c.w_q * (x[:, 7:] - self.qpos_ref[r, 7:]).square().mean(1)
+                     + c.w_up * (up - self.up_ref[r]).square().sum(1)
+                     + c.w_z * (x[:, 2] - self.qpos_ref[r, 2]).square() + c.w_fall * fallen)  # fmt: skip
+        cost = cost.reshape(e, n)
+        if c.temperature > 0:
+            rel = cost - cost.min(1, keepdim=True).values
+            spread = rel.std(1, keepdim=True).clamp_min(1e-9)
+            w = torch.softmax(-rel / (c.temperature * spread), dim=1)
+            chosen = torch.einsum("en,enhj->ehj", w, off)
+        else:
+            chosen = off[torch.arange(e, device=dev), cost.argmin(1)]  # (E, H, 19)
+        self.best = torch.cat([chosen[:, 1:], chosen[:, -1:]], 1)
+        self.last_cost = cost
+        return self._clip_targets(self.u_ff[idx[:, 0]] + chosen[:, 0]).double().cpu().numpy()
