@@ -10,6 +10,7 @@
 #   bash experiments/gpu_lease.sh ppo_fast                    experiments/ppo_fast.py -> $OUT/ppo_fast.tgz
 #   bash experiments/gpu_lease.sh retarget [CLIPS]            experiments/retarget_bench.py -> $OUT/retarget.tgz
 #   bash experiments/gpu_lease.sh pretrain                    experiments/gpu_pretrain.py -> $OUT/pretrain.tgz
+#   bash experiments/gpu_lease.sh mpc_dagger                  experiments/mpc_dagger.py (MPC on MuJoCo Warp) -> $OUT/mpc_dagger.tgz
 #
 # Prerequisite on the machine: the staged site (. /tmp/site/env.sh). The motion set is built once per
 # machine into /tmp/lib/default.npz.
@@ -83,6 +84,18 @@ case $job in
     lib
     timeout 540 python experiments/gpu_pretrain.py --out "$o" --motions /tmp/lib/default.npz 2>&1 | tee "$o/log.txt"
     pack "$o" pretrain
+    ;;
+  mpc_dagger)  # issue 17: the sampling-MPC expert on MuJoCo Warp (1024 envs x 64 plans), DAgger, both engines
+    o=/tmp/o_mpc
+    mkdir -p "$o"
+    lib
+    hold="cmu_02_01_walk Synthetic/walk_turn_right_poses Synthetic/sidestep_right_poses"
+    timeout 120 python -m warploco.cli pretrain --motions /tmp/lib/default.npz --out "$o/actor0.pt" --device cuda:0 \
+      --no-progress --holdout $hold 2>&1 | tail -12 | tee "$o/log.txt"
+    timeout 420 python experiments/mpc_dagger.py --motions /tmp/lib/default.npz --init "$o/actor0.pt" --holdout $hold \
+      --out "$o" --backend warp --device cuda:0 --envs 1024 --steps 40 --rounds 3 --epochs 30 --beta 0.5 \
+      --eval-envs 256 --eval-horizon-s 4 --expert-eval-envs 0 --engines mujoco warp 2>&1 | tee -a "$o/log.txt"
+    pack "$o" mpc_dagger
     ;;
   *)
     echo "gpu_lease.sh: unknown job $job" >&2

@@ -106,16 +106,20 @@ def collect(col: Collector, mpc, actor, steps: int, beta: float, rng) -> dict:
             "mean_episode_s": mean_ep}  # fmt: skip
 
 
-def fit(actor, obs: np.ndarray, target: np.ndarray, *, epochs: int, lr: float, batch: int, seed: int) -> list[float]:
+def fit(actor, obs: np.ndarray, target: np.ndarray, *, epochs: int, lr: float, batch: int, seed: int,
+        device: str = "cpu") -> list[float]:  # fmt: skip
+    """MSE on the action over (obs, target) on ``device`` (a CUDA device when given); the actor ends on the CPU."""
     from warploco.actor import act
 
-    g = torch.Generator().manual_seed(seed)
-    o, t = torch.as_tensor(obs), torch.as_tensor(target)
+    dev = torch.device(device if device.startswith("cuda") else "cpu")
+    actor.to(dev)
+    g = torch.Generator(device=dev).manual_seed(seed)
+    o, t = torch.as_tensor(obs, device=dev), torch.as_tensor(target, device=dev)
     params = [p for n, p in actor.named_parameters() if "obs_normalizer" not in n and p.requires_grad]
     opt = torch.optim.Adam(params, lr=lr)
     hist = []
     for _ in range(epochs):
-        perm = torch.randperm(len(o), generator=g)
+        perm = torch.randperm(len(o), generator=g, device=dev)
         tot = 0.0
         for s in range(0, len(o), batch):
             i = perm[s : s + batch]
@@ -125,6 +129,7 @@ def fit(actor, obs: np.ndarray, target: np.ndarray, *, epochs: int, lr: float, b
             opt.step()
             tot += float(loss.detach()) * len(i)
         hist.append(tot / len(o))
+    actor.to("cpu")
     return hist
 
 
@@ -181,7 +186,7 @@ def main(argv=None) -> None:
         obs_all.append(res["obs"])
         act_all.append(res["act"])
         hist = fit(actor, np.concatenate(obs_all), np.concatenate(act_all), epochs=args.epochs, lr=args.lr,
-                   batch=512, seed=args.seed + k)  # fmt: skip
+                   batch=512 if args.envs < 256 else 4096, seed=args.seed + k, device=args.device)  # fmt: skip
         rounds.append({"round": k, "beta": beta, "labels": int(sum(len(o) for o in obs_all)), "falls": res["falls"],
                        "episodes": res["episodes"], "mean_episode_s": res["mean_episode_s"],
                        "fit_first": hist[0], "fit_last": hist[-1], "wall_s": time.perf_counter() - t0})  # fmt: skip
@@ -199,8 +204,9 @@ def main(argv=None) -> None:
     tables = {}
     for engine in args.engines:
         for split, names in (("heldout", list(args.holdout)), ("train", [lib.clip_names[c] for c in train_clips])):
+            dev = args.device if engine == "warp" else "cpu"
             rows = CL.measure(lib, {"init_actor": actor0, "mpc_dagger_actor": actor}, cfg, clips=names,
-                              engine=engine, env_cfg=env_cfg)  # fmt: skip
+                              engine=engine, env_cfg=env_cfg, device=dev)  # fmt: skip
             tables[f"{engine}_{split}"] = rows
             print(CL.format_table(rows, title=f"{engine}, {split} clips"))
     if "mujoco" in args.engines and args.expert_eval_envs > 0:  # the expert itself (it plans in C MuJoCo)
