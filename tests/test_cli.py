@@ -48,6 +48,11 @@ def test_demo_runs_the_pipeline(tmp_path, capsys):
             "2",
             "--eval-horizon-s",
             "1.0",
+            # the pretraining driver's DAgger rounds are covered by test_pretrain's CLI test; here the stages
+            "--pretrain-epochs",
+            "12",
+            "--dagger-rounds",
+            "0",
         ]
     )
     summary = json.loads((tmp_path / "summary.json").read_text())

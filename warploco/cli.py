@@ -50,6 +50,8 @@ def demo(
     num_envs: int = 32,
     train_iterations: int = 30,
     eval_horizon_s: float = 4.0,
+    pretrain_epochs: int = 60,
+    dagger_rounds: int = 1,
     video: bool = True,
 ) -> None:
     """The whole pipeline at CPU smoke size on the embedded default motion set: assets check, motion
@@ -63,12 +65,19 @@ def demo(
         num_envs: Training envs per run.
         train_iterations: PPO iterations per run.
         eval_horizon_s: Evaluation episode length [s].
+        pretrain_epochs: Epochs of eq. 1 pretraining over the reference pairs.
+        dagger_rounds: Corrective-DAgger rounds after the reference pairs (0: none).
         video: Render the MP4 (needs an offscreen GL backend).
     """
     from warploco import demo as _demo
 
     cfg = _demo.DemoCfg(
-        num_envs=num_envs, train_iterations=train_iterations, eval_horizon_s=eval_horizon_s, video=video
+        num_envs=num_envs,
+        train_iterations=train_iterations,
+        eval_horizon_s=eval_horizon_s,
+        pretrain_epochs=pretrain_epochs,
+        dagger_rounds=dagger_rounds,
+        video=video,
     )
     _demo.run(device=device, out=out, seed=seed, cfg=cfg)
 

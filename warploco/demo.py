@@ -74,6 +74,8 @@ def run(*, device: str | None, out: Path, seed: int = 0, cfg: DemoCfg | None = N
     for name in ("num_envs", "train_iterations", "eval_envs", "pretrain_epochs", "dagger_envs"):
         if getattr(cfg, name) <= 0:
             raise ValueError(f"demo: {name} must be > 0, got {getattr(cfg, name)}")
+    if cfg.dagger_rounds < 0:
+        raise ValueError(f"demo: dagger_rounds must be >= 0, got {cfg.dagger_rounds}")
     if not cfg.eval_horizon_s > 0:
         raise ValueError(f"demo: eval_horizon_s must be > 0 s, got {cfg.eval_horizon_s}")
     device = resolve_device(device)
