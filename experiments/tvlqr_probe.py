@@ -142,56 +142,6 @@ def simulate(dyn, lib, g0: int, g_end: int, policy, env_cfg, start=None) -> dict
     }
 
 
-def _up(quat: np.ndarray) -> np.ndarray:
-    w, x, y, z = np.moveaxis(quat / np.linalg.norm(quat, axis=-1, keepdims=True), -1, 0)
-    return np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], -1)
-
-
-class SamplingMpc:
-    """Predictive sampling (MJPC's simplest planner) from the state the robot is in: ``samples`` plans of PD
-    targets ``u_ff(t + j) + offset_j`` over ``horizon`` policy steps (offsets piecewise constant over
-    ``knot`` steps, Gaussian ``sigma`` [rad] around the previous best plan, shifted; one plan is the previous
-    best, one is ``u_ff`` itself), rolled out in C MuJoCo; the cheapest plan's first target is applied.
-    Cost per step: w_q joint error^2 + 10 |up - up_ref|^2 + 10 (z - z_ref)^2 + 100 per fallen step."""
-
-    def __init__(self, dyn, lib, base: int, qpos_ref, u_ff, env_cfg, *, samples=64, horizon=20, knot=5, sigma=0.1,
-                 w_q=1.0, seed=0):  # fmt: skip
-        self.dyn, self.lib, self.base = dyn, lib, base
-        self.qpos_ref, self.u_ff = qpos_ref, u_ff
-        self.n, self.h, self.knot, self.sigma = samples, horizon, knot, sigma
-        self.rng = np.random.default_rng(seed)
-        self.w_q = w_q
-        self.best = np.zeros((horizon, u_ff.shape[1]))
-        tc = env_cfg.terminations
-        self.min_h, self.cos_max = tc.min_base_height, math.cos(tc.max_tilt)
-
-    def __call__(self, k, gi, qp, qv):
-        i = gi - self.base
-        last = len(self.u_ff) - 1
-        idx = np.minimum(i + np.arange(self.h), last)
-        nk = -(-self.h // self.knot)
-        noise = self.sigma * self.rng.standard_normal((self.n, nk, self.u_ff.shape[1]))
-        off = self.best[None] + np.repeat(noise, self.knot, axis=1)[:, : self.h]
-        off[0] = self.best
-        off[1] = 0.0
-        x = np.repeat(qp[None], self.n, 0)
-        v = np.repeat(qv[None], self.n, 0)
-        cost = np.zeros(self.n)
-        for j in range(self.h):
-            x, v = self.dyn.step(x, v, self.u_ff[idx[j]][None] + off[:, j])
-            ref = self.qpos_ref[min(idx[j] + 1, last)]
-            ok = np.isfinite(x).all(1)
-            x = np.where(ok[:, None], x, ref[None])
-            v = np.where(ok[:, None], v, 0.0)
-            up = _up(x[:, 3:7])
-            c = self.w_q * np.mean((x[:, 7:] - ref[7:]) ** 2, 1) + 10 * np.sum((up - _up(ref[3:7])) ** 2, 1)
-            c += 10 * (x[:, 2] - ref[2]) ** 2 + 100.0 * ((x[:, 2] < self.min_h) | (up[:, 2] < self.cos_max) | ~ok)
-            cost += c
-        b = int(np.argmin(cost))
-        self.best = np.concatenate([off[b, 1:], off[b, -1:]], 0)
-        return self.u_ff[i] + off[b, 0]
-
-
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--motions", type=Path, required=True)
@@ -204,7 +154,7 @@ def main(argv=None) -> None:
     p.add_argument("--mpc-samples", type=int, default=64)
     p.add_argument("--mpc-horizon", type=int, default=20)
     p.add_argument("--mpc-sigma", type=float, default=0.1)
-    p.add_argument("--mpc-wq", type=float, default=1.0)
+    p.add_argument("--mpc-wq", type=float, default=10.0)
     p.add_argument("--ground-mm", type=float, default=None,
                    help="lower every reference frame so that its lowest foot is this deep in the floor [mm] "
                         "(default: the library's heights)")  # fmt: skip
@@ -221,7 +171,11 @@ def main(argv=None) -> None:
     env_cfg = EnvCfg()
     lib = MotionLibrary.load(args.motions)
     dyn = DS.PdDynamics(env_cfg, nthread=1)
-    dyn_b = DS.PdDynamics(env_cfg)  # batched rollouts of the MPC on every core
+    if args.mpc:
+        from warploco.imitation import mpc as M
+
+        mcfg = M.MpcCfg(samples=args.mpc_samples, horizon=args.mpc_horizon, sigma=args.mpc_sigma, w_q=args.mpc_wq)
+        mpc = M.BatchedMpc(lib, 1, env_cfg, mcfg)
     m = dyn.model
     Q, R = cost_weights(m.nv, m.nu, args)
     q0 = np.asarray(__import__("warploco.robot", fromlist=["H1"]).H1.default_joint_pos)
@@ -260,19 +214,9 @@ def main(argv=None) -> None:
                 f"{args.ff}_open_loop": lambda k, gi, qp, qv, _u=u_ff, _b=sl.start: _u[gi - _b],
                 "tvlqr": tvlqr,
             }
-            if args.mpc:
-                policies["sampling_mpc"] = SamplingMpc(
-                    dyn_b,
-                    lib,
-                    sl.start,
-                    qpos,
-                    u_ff,
-                    env_cfg,
-                    samples=args.mpc_samples,
-                    horizon=args.mpc_horizon,
-                    sigma=args.mpc_sigma,
-                    w_q=args.mpc_wq,
-                )
+            if args.mpc:  # the library's expert (warploco.imitation.mpc), one env, fresh plan per start
+                mpc.reset()
+                policies["sampling_mpc"] = lambda k, gi, qp, qv: mpc([gi], qp[None], qv[None])[0]
             for pname, pol in policies.items():
                 r = simulate(dyn, lib, g0, g_end, pol, env_cfg, start=(qpos[k0], qvel[k0]))
                 rows.append({"clip": name, "start_frame": k0, "clip_s": (g_end - g0) * env_cfg.policy_dt,
