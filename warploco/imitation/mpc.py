@@ -153,6 +153,8 @@ class BatchedMpc:
         self.min_h, self.cos_max = tc.min_base_height, math.cos(tc.max_tilt)
         self.q0 = t(robot.H1.default_joint_pos)
         self.scale, self.clip = env_cfg.control.action_scale, env_cfg.control.action_clip
+        self.last_cost: torch.Tensor | None = None
+        """Costs of the last call's plans, (E, samples)."""
 
     def reset(self, envs=None) -> None:
         """Forget the previous plans of ``envs`` (all by default): after a restart."""
