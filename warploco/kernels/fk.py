@@ -342,6 +342,39 @@ def hinge_frame(pos: Any, quat: Any, anchor: Any, axis: Any, angle: Any):
     return wanchor - rotate(q, anchor), q
 
 
+@wp.func
+def _body_frame(
+    worldid: int,
+    b: int,
+    body_parent: wp.array[int],
+    body_pos: wp.array(dtype=Any),
+    body_quat: wp.array(dtype=Any),
+    body_jnt: wp.array[int],
+    jnt_axis: wp.array(dtype=Any),
+    jnt_anchor: wp.array(dtype=Any),
+    jnt_ref: wp.array(dtype=Any),
+    root_pos_in: wp.array(dtype=Any),
+    root_quat_in: wp.array(dtype=Any),
+    joint_q_in: wp.array2d(dtype=Any),
+    xpos_in: wp.array2d(dtype=Any),
+    xquat_in: wp.array2d(dtype=Any),
+):
+    """World frame (position, orientation) of body ``b`` of world ``worldid``: its parent's frame (already in
+    ``xpos_in`` / ``xquat_in``; the root pose for a root body) times its rest offset, then its hinge. The loop
+    body of :func:`_fk` and :func:`_fk_fwd`."""
+    parent = body_parent[b]
+    pos = root_pos_in[worldid]
+    quat = quat_normalize(root_quat_in[worldid])
+    if parent >= 0:
+        pquat = xquat_in[worldid, parent]
+        pos = xpos_in[worldid, parent] + rotate(pquat, body_pos[b])
+        quat = quat_mul(pquat, body_quat[b])
+    j = body_jnt[b]
+    if j >= 0:
+        pos, quat = hinge_frame(pos, quat, jnt_anchor[b], jnt_axis[b], joint_q_in[worldid, j] - jnt_ref[b])
+    return pos, quat
+
+
 @wp.kernel
 def _fk(
     # Model (generic over the scalar type: the float32 and float64 overloads are below):
@@ -365,17 +398,8 @@ def _fk(
 ):
     worldid = wp.tid()
     for b in range(body_parent.shape[0]):
-        parent = body_parent[b]
-        pos = root_pos_in[worldid]
-        quat = quat_normalize(root_quat_in[worldid])
-        if parent >= 0:
-            ppos = xpos_out[worldid, parent]
-            pquat = xquat_out[worldid, parent]
-            pos = ppos + rotate(pquat, body_pos[b])
-            quat = quat_mul(pquat, body_quat[b])
-        j = body_jnt[b]
-        if j >= 0:
-            pos, quat = hinge_frame(pos, quat, jnt_anchor[b], jnt_axis[b], joint_q_in[worldid, j] - jnt_ref[b])
+        pos, quat = _body_frame(worldid, b, body_parent, body_pos, body_quat, body_jnt, jnt_axis, jnt_anchor, jnt_ref,
+                                root_pos_in, root_quat_in, joint_q_in, xpos_out, xquat_out)  # fmt: skip
         xpos_out[worldid, b] = pos
         xquat_out[worldid, b] = quat
     for k in range(point_body.shape[0]):
@@ -411,17 +435,8 @@ def _fk_fwd(
     nbody = body_parent.shape[0]
     b = int(0)  # noqa: UP018 (a dynamic Warp variable, mutated in the loop)
     while b < nbody:
-        parent = body_parent[b]
-        pos = root_pos_in[worldid]
-        quat = quat_normalize(root_quat_in[worldid])
-        if parent >= 0:
-            ppos = xpos_out[worldid, parent]
-            pquat = xquat_out[worldid, parent]
-            pos = ppos + rotate(pquat, body_pos[b])
-            quat = quat_mul(pquat, body_quat[b])
-        j = body_jnt[b]
-        if j >= 0:
-            pos, quat = hinge_frame(pos, quat, jnt_anchor[b], jnt_axis[b], joint_q_in[worldid, j] - jnt_ref[b])
+        pos, quat = _body_frame(worldid, b, body_parent, body_pos, body_quat, body_jnt, jnt_axis, jnt_anchor, jnt_ref,
+                                root_pos_in, root_quat_in, joint_q_in, xpos_out, xquat_out)  # fmt: skip
         xpos_out[worldid, b] = pos
         xquat_out[worldid, b] = quat
         b += 1
