@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
-from warploco.kernels.math import quat_mul, rotate
+from warploco.kernels.math import quat_mul, quat_normalize, rotate
 
 wp.set_module_options({"enable_backward": False})
 
@@ -36,18 +36,9 @@ def _aa_to_quat(aa: wp.vec3d) -> wp.vec4d:
 
 
 @wp.func
-def _normalize(q: wp.vec4d) -> wp.vec4d:
-    """As ``rotations.quat_normalize``: identity where the norm is ~0."""
-    n = wp.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    if n > wp.float64(_EPS):
-        return q / n
-    return wp.vec4d(wp.float64(1.0), wp.float64(0.0), wp.float64(0.0), wp.float64(0.0))
-
-
-@wp.func
 def _quat_to_aa(q_in: wp.vec4d) -> wp.vec3d:
     """Unit quaternion -> axis-angle with angle in [0, pi], as ``rotations.quat_to_axis_angle``."""
-    q = _normalize(q_in)
+    q = quat_normalize(q_in)
     if q[0] < wp.float64(0.0):
         q = -q
     w = q[0]
@@ -75,7 +66,7 @@ def _slerp(q0: wp.vec4d, q1_in: wp.vec4d, t: wp.float64) -> wp.vec4d:
     if not (sin_theta < wp.float64(1.0e-9)):
         w0 = wp.sin((wp.float64(1.0) - t) * theta) / sin_theta
         w1 = wp.sin(t * theta) / sin_theta
-    return _normalize(w0 * q0 + w1 * q1)
+    return quat_normalize(w0 * q0 + w1 * q1)
 
 
 @wp.kernel
@@ -121,7 +112,7 @@ def _skeleton_fk(
     # World orientations as rotations.matrix_to_quat returns them: unit, w >= 0.
     j = int(0)  # noqa: UP018
     while j < nj:
-        q = _normalize(quat_out[t, j])
+        q = quat_normalize(quat_out[t, j])
         if q[0] < wp.float64(0.0):
             q = -q
         quat_out[t, j] = q
