@@ -185,19 +185,9 @@ class MotionLibrary:
             raise ValueError(f"from_trajectories: q has {q.shape[0]} frames, clip_length sums to {lengths.sum()}")
         if lengths.size and lengths.min() < 2:
             raise ValueError(f"from_trajectories: every clip needs >= 2 frames, got lengths {lengths.tolist()}")
-        # All clips at once (the same numbers as _fd / angular_velocity_world clip by clip, bit for bit):
-        # the neighbours of each frame within its clip, one-sided at the clip's ends.
-        frame = np.arange(q.shape[0])
-        last = np.repeat(start + lengths - 1, lengths)
-        ip = np.minimum(frame + 1, last)
-        im = np.maximum(frame - 1, np.repeat(start, lengths))
-        step = ((ip - im) * (1.0 / fps))[:, None]  # np.gradient's 2 dx inside, dx at the ends
-        qd = (q[ip] - q[im]) / step
-        lin = (root_pos[ip] - root_pos[im]) / step
-        # quat_to_axis_angle's w >= 0 makes the result independent of each quaternion's sign: no continuity pass
-        qn = rot.quat_normalize(root_quat)  # as angular_velocity_world normalises its input
-        ang = rot.quat_to_axis_angle(rot.quat_mul(qn[ip], rot.quat_conj(qn[im])))
-        ang *= (fps / (ip - im))[:, None]
+        ip, im = clip_neighbours(start, lengths)  # all clips at once
+        qd, lin = _fd(q, ip, im, fps), _fd(root_pos, ip, im, fps)
+        ang = angular_velocity_world(root_quat, fps, ip, im)
         qpos = np.concatenate([root_pos, root_quat, q], axis=1).astype(np.float32)
         data = fk.fk_data(fk_model, qpos.shape[0])
         fk.forward_kinematics_qpos(fk_model, wp.array(qpos, dtype=wp.float32, device=fk_model.device), data)
@@ -353,20 +343,33 @@ def _validate(lib: MotionLibrary, where: str) -> None:
 # Finite differences and frames
 
 
-def _fd(x: np.ndarray, fps: float) -> np.ndarray:
-    """d/dt along axis 0 [unit/s]: central differences, one-sided at the ends (T >= 2)."""
-    return np.gradient(x, 1.0 / fps, axis=0, edge_order=1)
+def clip_neighbours(start: np.ndarray, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The next and previous frame of every frame of concatenated clips, within its clip (the frame itself at
+    a clip's first / last frame): the stencil of :func:`_fd` and :func:`angular_velocity_world`. (T,), (T,)."""
+    start, lengths = np.asarray(start, np.int64), np.asarray(lengths, np.int64)
+    frame = np.arange(int(lengths.sum()))
+    ip = np.minimum(frame + 1, np.repeat(start + lengths - 1, lengths))
+    im = np.maximum(frame - 1, np.repeat(start, lengths))
+    return ip, im
 
 
-def angular_velocity_world(quat: np.ndarray, fps: float) -> np.ndarray:
-    """World-frame angular velocity [rad/s] of a (T, 4) (w, x, y, z) trajectory, T >= 2:
-    ``log(q[t+1] q[t-1]^-1) / (2 dt)`` inside, one-sided at the ends. Shape: (T, 3)."""
-    q = rot.quat_continuous(rot.quat_normalize(quat))
-    t = q.shape[0]
-    ip = np.minimum(np.arange(t) + 1, t - 1)
-    im = np.maximum(np.arange(t) - 1, 0)
-    rel = rot.quat_mul(q[ip], rot.quat_conj(q[im]))
-    return rot.quat_to_axis_angle(rel) * (fps / (ip - im))[:, None]
+def _fd(x: np.ndarray, ip: np.ndarray, im: np.ndarray, fps: float) -> np.ndarray:
+    """d/dt along axis 0 [unit/s] on the stencil ``ip``, ``im`` (:func:`clip_neighbours`): central differences
+    inside a clip, one-sided at its ends (``np.gradient(x, dt, edge_order=1)`` clip by clip, bit for bit)."""
+    return (x[ip] - x[im]) / ((ip - im) * (1.0 / fps))[:, None]
+
+
+def angular_velocity_world(quat: np.ndarray, fps: float, ip: np.ndarray | None = None,
+                           im: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+    """World-frame angular velocity [rad/s] of (T, 4) (w, x, y, z) orientations: ``log(q[ip] q[im]^-1) /
+    ((ip - im) dt)`` on the stencil of :func:`clip_neighbours` (default: one clip of T >= 2 frames). The sign
+    of each quaternion does not matter (``quat_to_axis_angle`` takes the w >= 0 half). Shape: (T, 3)."""
+    if ip is None or im is None:
+        ip, im = clip_neighbours(np.zeros(1, np.int64), np.array([len(quat)]))
+    q = rot.quat_normalize(quat)
+    ang = rot.quat_to_axis_angle(rot.quat_mul(q[ip], rot.quat_conj(q[im])))
+    ang *= (fps / (ip - im))[:, None]
+    return ang
 
 
 def body_angular_velocity(quat: np.ndarray, ang_vel_world: np.ndarray) -> np.ndarray:
