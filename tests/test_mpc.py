@@ -69,8 +69,11 @@ def test_warp_rollouts_equal_c_mujoco(cmu_lib, cpu):
     qpos, qvel = cmu_lib.qpos_qvel(g)
     rng = np.random.default_rng(0)
     target = cmu_lib.q[g + 1] + rng.normal(0, 0.05, (4, robot.NUM_JOINTS))
-    c = M.MujocoRollouts(env_cfg)
-    w = M.WarpRollouts(env_cfg, 4, "cpu")
+    from warploco.imitation import diffsim as DS
+
+    dyn = DS.PdDynamics(env_cfg)
+    c = M.MujocoRollouts(dyn)
+    w = M.WarpRollouts(dyn, env_cfg, 4, "cpu")
     t = lambda x: torch.as_tensor(x)  # noqa: E731
     qp_c, qv_c = c.step(t(qpos), t(qvel), t(target))
     qp_w, qv_w = w.step(t(qpos).float(), t(qvel).float(), t(target).float())

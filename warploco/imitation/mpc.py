@@ -60,12 +60,10 @@ class MpcCfg:
 
 
 class MujocoRollouts:
-    """C MuJoCo backend (float64, every core)."""
+    """C MuJoCo backend (float64, every core of ``dyn``)."""
 
-    def __init__(self, env_cfg: EnvCfg):
-        from warploco.imitation import diffsim as DS
-
-        self.dyn = DS.PdDynamics(env_cfg)
+    def __init__(self, dyn):
+        self.dyn = dyn
         self.device = torch.device("cpu")
         self.dtype = torch.float64
 
@@ -79,17 +77,16 @@ class WarpRollouts:
     :class:`MujocoRollouts`; every policy step starts with a cold constraint-solver warm start, as C MuJoCo's
     rollouts do."""
 
-    def __init__(self, env_cfg: EnvCfg, batch: int, device: str):
+    def __init__(self, dyn, env_cfg: EnvCfg, batch: int, device: str):
         import mujoco
         import mujoco_warp as mjw
 
-        from warploco.imitation import diffsim as DS
         from warploco.warp_setup import init_warp
 
         wp = init_warp()
         self.wp, self.mjw = wp, mjw
-        mjm = DS.PdDynamics(env_cfg, nthread=1).model
-        self.decimation = env_cfg.sim.decimation
+        mjm = dyn.model
+        self.decimation = dyn.decimation
         self.wdev = wp.get_device(device)
         self.batch = batch
         with wp.ScopedDevice(self.wdev):
@@ -132,17 +129,18 @@ class BatchedMpc:
         self.cfg = cfg = cfg or MpcCfg()
         cfg.validate()
         env_cfg = env_cfg or EnvCfg()
-        if backend == "mujoco":
-            self.sim = MujocoRollouts(env_cfg)
-        elif backend == "warp":
-            self.sim = WarpRollouts(env_cfg, num_envs * cfg.samples, device)
-        else:
+        if backend not in ("mujoco", "warp"):
             raise ValueError(f"BatchedMpc: backend {backend!r}: expected 'mujoco' or 'warp'")
+        dyn = DS.PdDynamics(env_cfg)  # the model of both backends, and the inverse dynamics below
+        if backend == "mujoco":
+            self.sim = MujocoRollouts(dyn)
+        else:
+            self.sim = WarpRollouts(dyn, env_cfg, num_envs * cfg.samples, device)
         dev, dt = self.sim.device, self.sim.dtype
         frames = np.arange(lib.num_frames)
         last = (lib.clip_start + lib.clip_length - 1)[P.clip_of(lib, frames)]
         qpos, qvel = lib.qpos_qvel(frames)
-        u_ff, _ = DS.PdDynamics(env_cfg, nthread=1).inverse_targets(qpos, qvel, qvel[np.minimum(frames + 1, last)])
+        u_ff, _ = dyn.inverse_targets(qpos, qvel, qvel[np.minimum(frames + 1, last)])
         t = lambda x, d=dt: torch.as_tensor(np.asarray(x), dtype=d, device=dev)  # noqa: E731
         self.last, self.qpos_ref, self.u_ff = t(last, torch.int64), t(qpos), t(u_ff)
         self.up_ref = _up(self.qpos_ref[:, 3:7])
