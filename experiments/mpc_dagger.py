@@ -160,11 +160,10 @@ def main(argv=None) -> None:
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s", datefmt="%H:%M:%S")
 
-    from warploco.actor import load_actor, save_actor
+    from warploco.actor import load_actor, policy_cfg_of, save_actor
     from warploco.config import EnvCfg
     from warploco.imitation import closed_loop as CL
     from warploco.imitation import pretrain as P
-    from warploco.rl.config import PolicyCfg
 
     t_start = time.perf_counter()
     env_cfg = EnvCfg()
@@ -194,7 +193,7 @@ def main(argv=None) -> None:
         log.info("round %d (beta %.2f): %d labels, %d falls in %d episodes, fit %.4f -> %.4f, %.0f s", k, beta,
                  rd["labels"], res["falls"], res["episodes"], hist[0], hist[-1], rd["wall_s"])  # fmt: skip
     args.out.mkdir(parents=True, exist_ok=True)
-    policy_cfg = PolicyCfg(**ckpt["policy_cfg"]) if isinstance(ckpt.get("policy_cfg"), dict) else PolicyCfg()
+    policy_cfg = policy_cfg_of(ckpt)
     meta = {"script": "experiments/mpc_dagger.py", "args": {k: str(v) for k, v in vars(args).items()},
             "rounds": rounds, "init": str(args.init)}  # fmt: skip
     save_actor(args.out / "actor_mpc_dagger.pt", actor, policy_cfg=policy_cfg, env_cfg=env_cfg, meta=meta)
@@ -229,37 +228,24 @@ def make_mpc(lib, num_envs: int, env_cfg, args, *, seed: int):
 
 
 def mpc_rows(lib, names, cfg, env_cfg, args) -> list[dict]:
-    """The MPC expert as a row of the C MuJoCo table (same starts, horizon and held errors as ``measure``)."""
+    """The MPC expert as a row of the C MuJoCo table (``closed_loop.measure``'s starts, horizon and held
+    errors; its parameter-free rows are dropped here, the main table has them)."""
     from warploco import robot
     from warploco.imitation import closed_loop as CL
 
-    rows = []
-    dt = env_cfg.policy_dt
-    steps = max(1, int(round(cfg.horizon_s / dt)))
-    by_kind: dict[str, list[int]] = {}
-    for n in names:
-        c = lib.clip_names.index(n)
-        by_kind.setdefault(CL.clip_kind(lib, c), []).append(c)
-    roll = CL.MjReferenceRollout(lib, cfg.num_envs, env_cfg=env_cfg, goal_lookahead=cfg.goal_lookahead)
     mpc = make_mpc(lib, cfg.num_envs, env_cfg, args, seed=args.seed + 99)
     q0, scale = robot.H1.default_joint_pos, env_cfg.control.action_scale
 
-    def policy(obs):
-        return torch.as_tensor((mpc(roll._frame.numpy(), roll.qpos, roll.qvel) - q0) / scale)
+    def make(roll):
+        mpc.reset()  # fresh plans for each clip kind's starts
 
-    for kind in CL.KINDS:
-        if kind not in by_kind:
-            continue
-        cl = by_kind[kind]
-        starts = roll.sample_starts(cl, np.random.default_rng(cfg.seed), min_remaining=steps)
-        roll.start(starts)
-        mpc.reset(np.arange(cfg.num_envs))
-        row = CL._row("mpc_expert", kind, roll.run(policy, steps), dt, [lib.clip_names[c] for c in cl])
-        row["engine"] = "mujoco"
-        rows.append(row)
-        log.info("closed loop %-10s mpc_expert survival %.2f s, finished %.2f, joint err %.3f rad", kind,
-                 row["survival_mean_s"], row["finished_frac"], row["joint_err"])  # fmt: skip
-    return rows
+        def policy(obs):
+            return torch.as_tensor((mpc(roll._frame.numpy(), roll.qpos, roll.qvel) - q0) / scale)
+
+        return policy
+
+    rows = CL.measure(lib, {}, cfg, clips=names, engine="mujoco", env_cfg=env_cfg, experts={"mpc_expert": make})
+    return [r for r in rows if r["policy"] == "mpc_expert"]
 
 
 if __name__ == "__main__":

@@ -134,10 +134,14 @@ def load_actor_checkpoint(path: str | os.PathLike) -> dict:
     return ckpt
 
 
+def policy_cfg_of(ckpt: dict) -> PolicyCfg:
+    """The :class:`PolicyCfg` a checkpoint (:func:`load_actor_checkpoint`) was written with."""
+    return PolicyCfg(**{k: tuple(v) if isinstance(v, list) else v for k, v in ckpt["policy_cfg"].items()})
+
+
 def actor_from_checkpoint(ckpt: dict, *, device: str | torch.device = "cpu"):
     """The network of a checkpoint (:func:`load_actor_checkpoint`), weights loaded, eval mode."""
-    cfg = PolicyCfg(**{k: tuple(v) if isinstance(v, list) else v for k, v in ckpt["policy_cfg"].items()})
-    actor = build_actor(cfg)
+    actor = build_actor(policy_cfg_of(ckpt))
     actor.load_state_dict(ckpt["actor_state_dict"])
     return actor.to(device).eval()
 

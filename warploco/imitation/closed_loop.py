@@ -24,6 +24,7 @@ from __future__ import annotations
 import copy
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -236,9 +237,11 @@ def measure(
     engine: str = "warp",
     env_cfg: EnvCfg | None = None,
     device: str = "cpu",
+    experts: dict[str, Callable[[object], Policy]] | None = None,
 ) -> list[dict]:
-    """Rows (zero_action, replay, extrapolate, then ``actors`` by name) per clip kind of ``clips`` (default:
-    every clip of the library)."""
+    """Rows (zero_action, replay, extrapolate, then ``actors`` by name, then ``experts`` by name) per clip kind
+    of ``clips`` (default: every clip of the library). An expert is built from the rollout object (it reads the
+    simulated state and the reference frame, as ``replay`` does), afresh for each clip kind."""
     cfg = cfg or ClosedLoopCfg()
     env_cfg = env_cfg or EnvCfg()
     names = list(lib.clip_names) if clips is None else list(clips)
@@ -266,7 +269,8 @@ def measure(
             continue
         cl = by_kind[kind]
         starts = roll.sample_starts(cl, np.random.default_rng(cfg.seed), min_remaining=steps)
-        for name, policy in policies.items():
+        kind_policies = {**policies, **{name: make(roll) for name, make in (experts or {}).items()}}
+        for name, policy in kind_policies.items():
             roll.start(starts)
             row = _row(name, kind, roll.run(policy, steps), dt, [lib.clip_names[c] for c in cl])
             row["engine"] = engine
