@@ -51,16 +51,7 @@ class Collector:
         self.roll.start(self.starts(self.roll.num_envs, min_remaining))
 
     def restart(self, envs: np.ndarray, min_remaining: int) -> None:
-        from warploco.imitation import pretrain as P
-
-        f = self.starts(len(envs), min_remaining)
-        qp, qv = self.lib.qpos_qvel(f)
-        r = self.roll
-        r.qpos[envs], r.qvel[envs] = qp, qv
-        r.last_action[envs] = P.reference_last_action(self.lib, f, r.action_scale)
-        fr = r._frame.numpy().copy()
-        fr[envs] = f
-        r._frame = torch.as_tensor(fr)
+        self.roll.start(self.starts(len(envs), min_remaining), envs=envs)
 
 
 def collect(col: Collector, mpc, actor, steps: int, beta: float, rng) -> dict:

@@ -78,3 +78,17 @@ def test_cli_track_writes_the_table(lib, tmp_path, capsys):
             ["track", "--actor", str(tmp_path / "junk.pt"), "--motions", str(lp), "--out", str(tmp_path / "t2.json")]
         )
     assert ex.value.code == 2 and not (tmp_path / "t2.json").exists()
+
+
+def test_mujoco_rollout_restarts_some_envs(lib):
+    """``MjReferenceRollout.start(frames, envs=...)`` resets only the listed envs to their reference states."""
+    roll = CL.MjReferenceRollout(lib, 3)
+    first = np.array([0, 1, 2])
+    roll.start(first)
+    roll.qpos += 0.01  # as if the envs had moved
+    moved = roll.qpos.copy()
+    roll.start(np.array([5]), envs=np.array([1]))
+    qpos, _ = lib.qpos_qvel(np.array([5]))
+    assert np.array_equal(roll.qpos[1], qpos[0]) and roll._frame.tolist() == [0, 5, 2]
+    assert np.array_equal(roll.qpos[[0, 2]], moved[[0, 2]])
+    assert first.tolist() == [0, 1, 2]  # the caller's frames are not written through

@@ -143,12 +143,18 @@ class MjReferenceRollout:
     def state(self) -> tuple[torch.Tensor, torch.Tensor]:
         return torch.as_tensor(self.qpos, dtype=torch.float32), torch.as_tensor(self.qvel, dtype=torch.float32)
 
-    def start(self, frames: np.ndarray) -> None:
+    def start(self, frames: np.ndarray, envs: np.ndarray | None = None) -> None:
+        """Put env i in the reference state of global frame ``frames[i]``; with ``envs``, only those envs
+        (``frames`` then has one entry per listed env), the others carry on."""
         frames = np.asarray(frames, dtype=np.int64)
-        self.qpos, self.qvel = self.lib.qpos_qvel(frames)
-        self.last_action = P.reference_last_action(self.lib, frames, self.action_scale)
-        self._start = frames
-        self._frame = torch.as_tensor(frames)
+        qpos, qvel = self.lib.qpos_qvel(frames)
+        last_action = P.reference_last_action(self.lib, frames, self.action_scale)
+        if envs is None:
+            self.qpos, self.qvel, self.last_action, self._start = qpos, qvel, last_action, frames.copy()
+            self._frame = torch.tensor(frames)  # own copies: a later start(envs=...) writes into them
+            return
+        self.qpos[envs], self.qvel[envs], self.last_action[envs], self._start[envs] = qpos, qvel, last_action, frames
+        self._frame[torch.as_tensor(np.asarray(envs))] = torch.as_tensor(frames)
 
     def _ee(self) -> torch.Tensor:
         from warploco.imitation import diffsim as DS
