@@ -10,7 +10,9 @@
 #   bash experiments/gpu_lease.sh ppo_fast                    experiments/ppo_fast.py -> $OUT/ppo_fast.tgz
 #   bash experiments/gpu_lease.sh retarget [CLIPS]            experiments/retarget_bench.py -> $OUT/retarget.tgz
 #   bash experiments/gpu_lease.sh pretrain                    experiments/gpu_pretrain.py -> $OUT/pretrain.tgz
-#   bash experiments/gpu_lease.sh mpc_dagger                  experiments/mpc_dagger.py (MPC on MuJoCo Warp) -> $OUT/mpc_dagger.tgz
+#   bash experiments/gpu_lease.sh mpc_dagger [LIMIT_S]        experiments/mpc_dagger.py (MPC on MuJoCo Warp) -> $OUT/mpc_dagger.tgz
+#                                                             (resumes the labels of an earlier call on this machine)
+#   bash experiments/gpu_lease.sh mpc_eval [ENVS]             its actor's closed-loop table, both engines -> $OUT/mpc_eval.tgz
 #
 # Prerequisite on the machine: the staged site (. /tmp/site/env.sh). The motion set is built once per
 # machine into /tmp/lib/default.npz.
@@ -85,17 +87,33 @@ case $job in
     timeout 540 python experiments/gpu_pretrain.py --out "$o" --motions /tmp/lib/default.npz 2>&1 | tee "$o/log.txt"
     pack "$o" pretrain
     ;;
-  mpc_dagger)  # issue 17: the sampling-MPC expert on MuJoCo Warp (1024 envs x 64 plans), DAgger, both engines
+  mpc_dagger)  # issue 17: the sampling-MPC expert on MuJoCo Warp (1024 envs x 64 plans), DAgger rounds until the
+    # timeout (labels and actor saved after every round; a second call on the same machine resumes them)
     o=/tmp/o_mpc
     mkdir -p "$o"
     lib
     hold="cmu_02_01_walk Synthetic/walk_turn_right_poses Synthetic/sidestep_right_poses"
-    timeout 120 python -m warploco.cli pretrain --motions /tmp/lib/default.npz --out "$o/actor0.pt" --device cuda:0 \
-      --no-progress --holdout $hold 2>&1 | tail -12 | tee "$o/log.txt"
-    timeout 420 python experiments/mpc_dagger.py --motions /tmp/lib/default.npz --init "$o/actor0.pt" --holdout $hold \
-      --out "$o" --backend warp --device cuda:0 --envs 1024 --steps 40 --rounds 3 --epochs 30 --beta 0.5 \
-      --eval-envs 256 --eval-horizon-s 4 --expert-eval-envs 0 --engines mujoco warp 2>&1 | tee -a "$o/log.txt"
-    pack "$o" mpc_dagger
+    [[ -f $o/actor0.pt ]] || timeout 120 python -m warploco.cli pretrain --motions /tmp/lib/default.npz \
+      --out "$o/actor0.pt" --device cuda:0 --no-progress --holdout $hold 2>&1 | tail -12 | tee -a "$o/log.txt"
+    resume=(); [[ -f $o/labels.npz ]] && resume=(--resume "$o")
+    timeout "${2:-420}" python experiments/mpc_dagger.py --motions /tmp/lib/default.npz --init "$o/actor0.pt" \
+      --holdout $hold --out "$o" "${resume[@]}" --backend warp --device cuda:0 --envs 1024 --steps 40 --rounds 8 \
+      --epochs 30 --beta 0.5 --beta-decay 0.7 --temperature 0.1 --eval-envs 0 --expert-eval-envs 0 2>&1 | tee -a "$o/log.txt"
+    mkdir -p /tmp/o_mpc_pack && cp "$o"/*.pt "$o"/*.json "$o/log.txt" /tmp/o_mpc_pack/  # not the labels (tens of MB)
+    pack /tmp/o_mpc_pack mpc_dagger
+    ;;
+  mpc_eval)  # issue 17: the closed-loop table of the mpc_dagger job's actor: 4096 envs in MuJoCo Warp, 256 in C MuJoCo
+    o=/tmp/o_mpc
+    hold="cmu_02_01_walk Synthetic/walk_turn_right_poses Synthetic/sidestep_right_poses"
+    timeout 330 python experiments/mpc_dagger.py --motions /tmp/lib/default.npz --init "$o/actor0.pt" --holdout $hold \
+      --out /tmp/o_mpc_eval --resume "$o" --rounds 0 --device cuda:0 --eval-envs "${2:-4096}" --eval-horizon-s 4 \
+      --expert-eval-envs 0 --engines warp 2>&1 | tee /tmp/o_mpc_eval_log.txt
+    timeout 220 python experiments/mpc_dagger.py --motions /tmp/lib/default.npz --init "$o/actor0.pt" --holdout $hold \
+      --out /tmp/o_mpc_eval_mj --resume "$o" --rounds 0 --eval-envs 256 --eval-horizon-s 4 --expert-eval-envs 16 \
+      --engines mujoco 2>&1 | tee /tmp/o_mpc_eval_mj_log.txt
+    mkdir -p /tmp/o_mpc_evpack && cp /tmp/o_mpc_eval/mpc_dagger.json /tmp/o_mpc_evpack/warp.json
+    cp /tmp/o_mpc_eval_mj/mpc_dagger.json /tmp/o_mpc_evpack/mujoco.json; cp /tmp/o_mpc_eval*_log.txt /tmp/o_mpc_evpack/
+    pack /tmp/o_mpc_evpack mpc_eval
     ;;
   *)
     echo "gpu_lease.sh: unknown job $job" >&2

@@ -10,7 +10,10 @@ keeps walking clips up (:class:`warploco.imitation.mpc.BatchedMpc`). This script
 2. each round: ``--envs`` C MuJoCo envs start at random training-clip frames; every step the MPC labels the
    state the robot is in; the executed action is the MPC's with probability ``beta`` (1 in round 0, then
    ``--beta``), else the actor's (DAgger); an env that falls or reaches its clip's end restarts elsewhere;
-3. after each round the actor is fitted (MSE on the action, Adam) to all labels so far;
+3. after each round the actor is fitted (MSE on the action, Adam) to all labels so far; the labels
+   (``labels.npz``), the actor (``actor_mpc_dagger.pt``) and the rounds (``rounds.json``) are written after
+   every round, atomically, so a run cut short (a 10-minute GPU command) continues with ``--resume DIR``
+   (its labels and actor; ``--rounds 0`` only evaluates);
 4. the closed-loop table (``warploco.imitation.closed_loop.measure``, held state at a fall) of zero action,
    replay, extrapolate, the initial actor, the MPC expert itself and the distilled actor on the held-out and
    training clips, both engines optional.
@@ -140,7 +143,7 @@ def main(argv=None) -> None:
     p.add_argument("--temperature", type=float, default=0.0, help="MPPI temperature (x the cost spread); 0: argmin")
     p.add_argument("--beta-decay", type=float, default=1.0, help="beta of round k >= 1: beta * beta_decay^(k-1)")
     p.add_argument("--horizon", type=int, default=20)
-    p.add_argument("--eval-envs", type=int, default=32)
+    p.add_argument("--eval-envs", type=int, default=32, help="envs per clip kind of the table; 0: no table")
     p.add_argument("--eval-horizon-s", type=float, default=6.0)
     p.add_argument("--expert-eval-envs", type=int, default=8, help="envs per clip kind of the MPC expert's row "
                    "(held-out clips only; ~0.25 s per step and env on 2 cores)")  # fmt: skip
@@ -148,10 +151,14 @@ def main(argv=None) -> None:
     p.add_argument("--backend", choices=["mujoco", "warp"], default="mujoco", help="the MPC's rollouts")
     p.add_argument("--device", default="cpu", help="Warp device of --backend warp (cuda:0 on a GPU)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--resume", type=Path, help="a previous run's --out: continue from its labels and actor")
     args = p.parse_args(argv)
+    if args.rounds < 0:
+        raise SystemExit(f"--rounds: expected >= 0, got {args.rounds}")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s", datefmt="%H:%M:%S")
 
     from warploco.actor import load_actor, policy_cfg_of, save_actor
+    from warploco.atomic import write_text_atomic
     from warploco.config import EnvCfg
     from warploco.imitation import closed_loop as CL
     from warploco.imitation import pretrain as P
@@ -165,11 +172,19 @@ def main(argv=None) -> None:
     train_clips = [c for c, n in enumerate(lib.clip_names) if n not in args.holdout]
     actor0, ckpt = load_actor(args.init)
     actor = copy.deepcopy(actor0)
-    mpc = make_mpc(lib, args.envs, env_cfg, args, seed=args.seed)
-    col = Collector(lib, train_clips, args.envs, env_cfg, seed=args.seed)
-    rng = np.random.default_rng(args.seed + 7)
     obs_all, act_all, rounds = [], [], []
-    for k in range(args.rounds):
+    if args.resume is not None:
+        obs0, act0, rounds = load_run(args.resume, lib, args.holdout)
+        obs_all, act_all = [obs0], [act0]
+        actor, _ = load_actor(args.resume / "actor_mpc_dagger.pt")
+        log.info("resumed %s: %d rounds, %d labels", args.resume, len(rounds), len(obs0))
+    policy_cfg = policy_cfg_of(ckpt)
+    meta = {"script": "experiments/mpc_dagger.py", "args": {k: str(v) for k, v in vars(args).items()},
+            "rounds": rounds, "init": str(args.init)}  # fmt: skip
+    mpc = make_mpc(lib, args.envs, env_cfg, args, seed=args.seed + len(rounds))
+    col = Collector(lib, train_clips, args.envs, env_cfg, seed=args.seed + len(rounds))
+    rng = np.random.default_rng(args.seed + 7 + len(rounds))
+    for k in range(len(rounds), len(rounds) + args.rounds):
         t0 = time.perf_counter()
         beta = 1.0 if k == 0 else args.beta * args.beta_decay ** (k - 1)
         res = collect(col, mpc, actor, args.steps, beta, rng)
@@ -183,16 +198,17 @@ def main(argv=None) -> None:
         rd = rounds[-1]
         log.info("round %d (beta %.2f): %d labels, %d falls in %d episodes, fit %.4f -> %.4f, %.0f s", k, beta,
                  rd["labels"], res["falls"], res["episodes"], hist[0], hist[-1], rd["wall_s"])  # fmt: skip
-    args.out.mkdir(parents=True, exist_ok=True)
-    policy_cfg = policy_cfg_of(ckpt)
-    meta = {"script": "experiments/mpc_dagger.py", "args": {k: str(v) for k, v in vars(args).items()},
-            "rounds": rounds, "init": str(args.init)}  # fmt: skip
-    save_actor(args.out / "actor_mpc_dagger.pt", actor, policy_cfg=policy_cfg, env_cfg=env_cfg, meta=meta)
+        save_run(args.out, lib, args.holdout, np.concatenate(obs_all), np.concatenate(act_all), rounds)
+        save_actor(args.out / "actor_mpc_dagger.pt", actor, policy_cfg=policy_cfg, env_cfg=env_cfg, meta=meta)
+    if not rounds:
+        raise SystemExit("no DAgger round: give --rounds >= 1 or --resume a previous run")
+    if args.rounds == 0 and args.resume.resolve() != args.out.resolve():
+        save_actor(args.out / "actor_mpc_dagger.pt", actor, policy_cfg=policy_cfg, env_cfg=env_cfg, meta=meta)
 
     # closed loop: the baselines, the initial actor, the MPC expert and the distilled actor
     cfg = CL.ClosedLoopCfg(num_envs=args.eval_envs, horizon_s=args.eval_horizon_s, seed=args.seed + 1000)
     tables = {}
-    for engine in args.engines:
+    for engine in args.engines if args.eval_envs > 0 else []:  # --eval-envs 0: labels and actor only
         for split, names in (("heldout", list(args.holdout)), ("train", [lib.clip_names[c] for c in train_clips])):
             dev = args.device if engine == "warp" else "cpu"
             rows = CL.measure(lib, {"init_actor": actor0, "mpc_dagger_actor": actor}, cfg, clips=names,
@@ -201,14 +217,48 @@ def main(argv=None) -> None:
             print(CL.format_table(rows, title=f"{engine}, {split} clips"))
     if "mujoco" in args.engines and args.expert_eval_envs > 0:  # the expert itself (it plans in C MuJoCo)
         ecfg = CL.ClosedLoopCfg(num_envs=args.expert_eval_envs, horizon_s=args.eval_horizon_s, seed=args.seed + 1000)
-        tables["mujoco_heldout"] += mpc_rows(lib, list(args.holdout), ecfg, env_cfg, args)
+        tables.setdefault("mujoco_heldout", []).extend(mpc_rows(lib, list(args.holdout), ecfg, env_cfg, args))
     report = {"rounds": rounds, "tables": tables, "wall_s": time.perf_counter() - t_start, "meta": meta}
-    (args.out / "mpc_dagger.json").write_text(json.dumps(report, indent=1, default=float))
+    write_text_atomic(args.out / "mpc_dagger.json", json.dumps(report, indent=1, default=float))
     print(f"{'table':<16} {'kind':<10} {'policy':<18} {'survival mean [s]':>17} {'finished':>9} {'joint err':>10}")
     for name, rows in tables.items():
         for r in rows:
             print(f"{name:<16} {r['kind']:<10} {r['policy']:<18} {r['survival_mean_s']:>17.2f} "
                   f"{r['finished_frac']:>9.2f} {r['joint_err']:>10.3f}")  # fmt: skip
+
+
+def save_run(out: Path, lib, holdout, obs: np.ndarray, act: np.ndarray, rounds: list[dict]) -> None:
+    """The labels so far and the rounds, each written atomically (the labels first: ``rounds.json`` names
+    a label count that ``labels.npz`` holds)."""
+    from warploco.atomic import atomic_path, write_text_atomic
+
+    with atomic_path(out / "labels.npz") as tmp:
+        np.savez(tmp, obs=obs, act=act, clip_names=np.asarray(lib.clip_names), holdout=np.asarray(sorted(holdout)))
+    write_text_atomic(out / "rounds.json", json.dumps(rounds, indent=1, default=float))
+
+
+def load_run(run: Path, lib, holdout) -> tuple[np.ndarray, np.ndarray, list[dict]]:
+    """``(obs, act, rounds)`` of ``--resume DIR``; ``SystemExit`` naming the file and field when it does not
+    belong to this library and held-out set or its label count disagrees with its rounds."""
+    for f in ("labels.npz", "rounds.json", "actor_mpc_dagger.pt"):
+        if not (run / f).is_file():
+            raise SystemExit(f"--resume {run}: no {f} (expected a previous mpc_dagger.py --out)")
+    with np.load(run / "labels.npz") as z:
+        missing = {"obs", "act", "clip_names", "holdout"} - set(z.files)
+        if missing:
+            raise SystemExit(f"{run / 'labels.npz'}: fields {sorted(missing)} missing")
+        obs, act, names = z["obs"], z["act"], [str(n) for n in z["clip_names"]]
+        held = [str(n) for n in z["holdout"]]
+    if names != list(lib.clip_names):
+        raise SystemExit(f"{run / 'labels.npz'}: field 'clip_names': labels of another library ({names})")
+    if held != sorted(holdout):
+        raise SystemExit(f"{run / 'labels.npz'}: field 'holdout': labelled with {held} held out, --holdout is "
+                         f"{sorted(holdout)} (held-out clips would leak into the labels)")  # fmt: skip
+    rounds = json.loads((run / "rounds.json").read_text())
+    if not rounds or rounds[-1].get("labels") != len(obs) or len(act) != len(obs):
+        raise SystemExit(f"{run / 'rounds.json'}: field 'labels': {rounds[-1].get('labels') if rounds else None} "
+                         f"!= {len(obs)} observations / {len(act)} actions in labels.npz")  # fmt: skip
+    return obs, act, rounds
 
 
 def make_mpc(lib, num_envs: int, env_cfg, args, *, seed: int):
