@@ -93,3 +93,32 @@ def test_bad_configuration_is_refused(cmu_lib):
     qpos, qvel = cmu_lib.qpos_qvel(np.array([0]))
     with pytest.raises(ValueError, match="1 states for 2 envs"):
         expert([0], qpos, qvel)
+
+
+def test_mpc_dagger_resume_files_checked(tmp_path, cmu_lib):
+    """experiments/mpc_dagger.py's per-round files round-trip, and --resume refuses labels of another library,
+    another held-out set (held-out clips would leak into the labels) or a label count its rounds do not name."""
+    import json
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+    import mpc_dagger as MD
+
+    obs, act = np.zeros((6, 4), np.float32), np.ones((6, 19), np.float32)
+    hold = ["cmu_02_01_walk"]
+    MD.save_run(tmp_path, cmu_lib, hold, obs, act, [{"round": 0, "labels": 6}])
+    (tmp_path / "actor_mpc_dagger.pt").write_bytes(b"")  # load_run checks it exists; load_actor reads it
+    o, a, rounds = MD.load_run(tmp_path, cmu_lib, hold)
+    assert o.shape == (6, 4) and a.shape == (6, 19) and rounds[0]["labels"] == 6
+    with pytest.raises(SystemExit, match="field 'holdout'"):
+        MD.load_run(tmp_path, cmu_lib, [])
+    (tmp_path / "rounds.json").write_text(json.dumps([{"round": 0, "labels": 7}]))
+    with pytest.raises(SystemExit, match="rounds.json: field 'labels'"):
+        MD.load_run(tmp_path, cmu_lib, hold)
+    np.savez(tmp_path / "labels.npz", obs=obs, act=act, clip_names=np.asarray(["other"]), holdout=np.asarray(hold))
+    with pytest.raises(SystemExit, match="field 'clip_names'"):
+        MD.load_run(tmp_path, cmu_lib, hold)
+    (tmp_path / "labels.npz").unlink()
+    with pytest.raises(SystemExit, match="no labels.npz"):
+        MD.load_run(tmp_path, cmu_lib, hold)
