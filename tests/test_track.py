@@ -92,3 +92,31 @@ def test_mujoco_rollout_restarts_some_envs(lib):
     assert np.array_equal(roll.qpos[1], qpos[0]) and roll._frame.tolist() == [0, 5, 2]
     assert np.array_equal(roll.qpos[[0, 2]], moved[[0, 2]])
     assert first.tolist() == [0, 1, 2]  # the caller's frames are not written through
+
+
+def test_start_noise_makes_envs_on_one_start_frame_distinct_trials(lib):
+    """A clip shorter than the horizon has one start frame: without start noise every env of a deterministic
+    engine repeats one trajectory; the seeded joint offset (clamped to the joint ranges, the same for every row)
+    makes them distinct trials, and the table says how many start frames it had."""
+    from warploco import robot
+
+    roll = CL.MjReferenceRollout(lib, 3)
+    frames = np.zeros(3, np.int64)
+    roll.start(frames)
+    same = roll.run(CL.zero_policy, 5).joint_err
+    assert torch.allclose(same[:, 0], same[:, 1]) and torch.allclose(same[:, 0], same[:, 2])
+    off = np.zeros((3, 19))
+    off[1], off[2, 3] = 0.05, 10.0  # env 2: far past the knee's range, clamped
+    roll.start(frames, joint_offset=off)
+    rng = robot.H1.joint_array("range")
+    assert np.allclose(roll.qpos[1, 7:], np.clip(lib.q[0] + 0.05, rng[:, 0], rng[:, 1]))
+    assert roll.qpos[2, 7 + 3] == rng[3, 1]
+    diff = roll.run(CL.zero_policy, 5).joint_err
+    assert not torch.allclose(diff[:, 0], diff[:, 1])
+    with pytest.raises(ValueError, match="joint_offset of shape"):
+        roll.start(frames, joint_offset=np.zeros((2, 19)))
+    cfg = CL.ClosedLoopCfg(num_envs=3, horizon_s=5.0, start_noise=0.0)  # longer than both clips: first frames
+    rows = CL.measure(lib, {}, cfg, engine="mujoco")
+    assert all(r["distinct_start_frames"] <= 2 and r["start_noise"] == 0.0 for r in rows)
+    with pytest.raises(ValueError, match="start_noise"):
+        CL.measure(lib, {}, dataclasses.replace(cfg, start_noise=-0.1), engine="mujoco")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import math
 from pathlib import Path
 
 log = logging.getLogger("warploco")
@@ -103,6 +104,7 @@ def track(
     horizon: float = 10.0,
     device: str | None = None,
     seed: int = 0,
+    start_noise: float = 0.02,
 ) -> None:
     """Closed-loop tracking table of an actor on a motion library, per clip kind (CMU BVH, AMASS,
     synthetic): rows zero_action, replay (PD to the reference), extrapolate (q + dt qd as an actor) and
@@ -117,15 +119,20 @@ def track(
         num_envs: Envs per clip kind.
         horizon: Longest stretch measured per env [s] (shorter where the clip ends).
         device: Warp device of the `warp` engine (default: CUDA when present, else CPU).
-        seed: Seed of the start frames.
+        seed: Seed of the start frames and start offsets.
+        start_noise: Std [rad] of a seeded Gaussian offset of the start joint angles (the same for every row),
+            so that envs on one start frame (a clip shorter than --horizon starts at its first frame) are
+            distinct trials; 0: the exact reference states.
     """
     from warploco.imitation import closed_loop
     from warploco.warp_setup import resolve_device
 
     if num_envs < 1 or not horizon > 0:
         raise ValueError(f"--num-envs must be >= 1 and --horizon > 0, got {num_envs}, {horizon}")
+    if not (start_noise >= 0 and math.isfinite(start_noise)):
+        raise ValueError(f"--start-noise: expected a finite std >= 0 [rad], got {start_noise}")
     device = resolve_device(device) if engine == "warp" else "cpu"
-    cfg = closed_loop.ClosedLoopCfg(num_envs=num_envs, horizon_s=horizon, seed=seed)
+    cfg = closed_loop.ClosedLoopCfg(num_envs=num_envs, horizon_s=horizon, seed=seed, start_noise=start_noise)
     report = closed_loop.track(actor, motions, out, cfg, engine=engine, device=device)
     print(closed_loop.format_table(report["rows"], title=f"closed loop, {motions} ({engine}, {device})"))
     log.info("wrote %s", out)

@@ -40,6 +40,7 @@ from warploco.imitation.dagger import (
     RolloutResult,
     actor_policy,
     hold_step_errors,
+    offset_joints,
     tilt_angle_sq_torch,
 )
 from warploco.imitation.motion_lib import MotionLibrary
@@ -59,6 +60,17 @@ class ClosedLoopCfg:
     """Longest measured stretch per env [s] (shorter where the clip ends first)."""
     goal_lookahead: int = 5
     seed: int = 0
+    start_noise: float = 0.02
+    """Std [rad] of a Gaussian offset of each env's start joint angles (seeded, the same for every row), so
+    that envs starting on the same frame are distinct trials: a clip shorter than the horizon has one start
+    frame, its first, and a deterministic policy in a deterministic engine would otherwise repeat one
+    trajectory ``num_envs`` times. 0: the exact reference states."""
+
+    def validate(self) -> None:
+        if self.num_envs < 1 or not self.horizon_s > 0:
+            raise ValueError(f"ClosedLoopCfg: num_envs >= 1 and horizon_s > 0, got {self.num_envs}, {self.horizon_s}")
+        if not (self.start_noise >= 0 and math.isfinite(self.start_noise)):
+            raise ValueError(f"ClosedLoopCfg.start_noise: expected a finite std >= 0 [rad], got {self.start_noise}")
 
 
 def clip_kind(lib: MotionLibrary, c: int) -> str:
@@ -143,11 +155,14 @@ class MjReferenceRollout:
     def state(self) -> tuple[torch.Tensor, torch.Tensor]:
         return torch.as_tensor(self.qpos, dtype=torch.float32), torch.as_tensor(self.qvel, dtype=torch.float32)
 
-    def start(self, frames: np.ndarray, envs: np.ndarray | None = None) -> None:
+    def start(self, frames: np.ndarray, envs: np.ndarray | None = None, joint_offset: np.ndarray | None = None) -> None:
         """Put env i in the reference state of global frame ``frames[i]``; with ``envs``, only those envs
-        (``frames`` then has one entry per listed env), the others carry on."""
+        (``frames`` then has one entry per listed env), the others carry on; ``joint_offset`` (one row per
+        started env) [rad] is added to the joint angles, clamped to the joint ranges."""
         frames = np.asarray(frames, dtype=np.int64)
         qpos, qvel = self.lib.qpos_qvel(frames)
+        if joint_offset is not None:
+            qpos[:, 7:] = offset_joints(qpos[:, 7:], joint_offset)
         last_action = P.reference_last_action(self.lib, frames, self.action_scale)
         if envs is None:
             self.qpos, self.qvel, self.last_action, self._start = qpos, qvel, last_action, frames.copy()
@@ -249,6 +264,7 @@ def measure(
     of ``clips`` (default: every clip of the library). An expert is built from the rollout object (it reads the
     simulated state and the reference frame, as ``replay`` does), afresh for each clip kind."""
     cfg = cfg or ClosedLoopCfg()
+    cfg.validate()
     env_cfg = env_cfg or EnvCfg()
     names = list(lib.clip_names) if clips is None else list(clips)
     unknown = sorted(set(names) - set(lib.clip_names))
@@ -274,12 +290,14 @@ def measure(
         if kind not in by_kind:
             continue
         cl = by_kind[kind]
-        starts = roll.sample_starts(cl, np.random.default_rng(cfg.seed), min_remaining=steps)
+        rng = np.random.default_rng(cfg.seed)
+        starts = roll.sample_starts(cl, rng, min_remaining=steps)
+        offset = cfg.start_noise * rng.standard_normal((cfg.num_envs, robot.NUM_JOINTS))
         kind_policies = {**policies, **{name: make(roll) for name, make in (experts or {}).items()}}
         for name, policy in kind_policies.items():
-            roll.start(starts)
+            roll.start(starts, joint_offset=offset)
             row = _row(name, kind, roll.run(policy, steps), dt, [lib.clip_names[c] for c in cl])
-            row["engine"] = engine
+            row.update(engine=engine, distinct_start_frames=int(len(np.unique(starts))), start_noise=cfg.start_noise)
             rows.append(row)
             log.info("closed loop %-10s %-28s survival %.2f s, finished %.2f, joint err %.3f rad", kind, name,
                      row["survival_mean_s"], row["finished_frac"], row["joint_err"])  # fmt: skip

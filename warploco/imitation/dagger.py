@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from warploco import robot
 from warploco.config import EnvCfg
 from warploco.imitation import pretrain as P
 from warploco.imitation.motion_lib import MotionLibrary
@@ -168,6 +169,15 @@ class RolloutResult:
         return self.visited
 
 
+def offset_joints(q: np.ndarray, joint_offset: np.ndarray) -> np.ndarray:
+    """``q + joint_offset`` clamped to the H1's joint ranges; ``ValueError`` on a shape mismatch."""
+    joint_offset = np.asarray(joint_offset, dtype=np.float64)
+    if joint_offset.shape != q.shape:
+        raise ValueError(f"start: joint_offset of shape {joint_offset.shape}, expected {q.shape}")
+    rng = robot.H1.joint_array("range")
+    return np.clip(q + joint_offset, rng[:, 0], rng[:, 1])
+
+
 class ReferenceRollout:
     """A batched env whose envs start at given library frames and follow the reference's goals.
 
@@ -224,8 +234,9 @@ class ReferenceRollout:
         pool = np.concatenate(pool)
         return pool[rng.integers(0, len(pool), size=self.num_envs)]
 
-    def start(self, frames: np.ndarray) -> None:
-        """Put env i in the reference state of global frame ``frames[i]`` (goal, last action included)."""
+    def start(self, frames: np.ndarray, joint_offset: np.ndarray | None = None) -> None:
+        """Put env i in the reference state of global frame ``frames[i]`` (goal, last action included);
+        ``joint_offset`` (N, 19) [rad] is added to its joint angles (clamped to the joint ranges)."""
         from warploco.warp_setup import init_warp
 
         wp = init_warp()
@@ -234,6 +245,8 @@ class ReferenceRollout:
         if frames.shape != (self.num_envs,) or frames.min() < 0 or frames.max() >= lib.num_frames:
             raise ValueError(f"start: expected {self.num_envs} frames in [0, {lib.num_frames}), got {frames.shape}")
         qpos, qvel = lib.qpos_qvel(frames)
+        if joint_offset is not None:
+            qpos[:, 7:] = offset_joints(qpos[:, 7:], joint_offset)
         dev = env.torch_device
         tt = lambda x: torch.as_tensor(x, dtype=torch.float32, device=dev)  # noqa: E731
         with torch.no_grad():
