@@ -98,7 +98,8 @@ case $job in
     resume=(); [[ -f $o/labels.npz ]] && resume=(--resume "$o")
     timeout "${2:-420}" python experiments/mpc_dagger.py --motions /tmp/lib/default.npz --init "$o/actor0.pt" \
       --holdout $hold --out "$o" "${resume[@]}" --backend warp --device cuda:0 --envs 1024 --steps 40 --rounds 8 \
-      --epochs 30 --beta 0.5 --beta-decay 0.7 --temperature 0.1 --eval-envs 0 --expert-eval-envs 0 2>&1 | tee -a "$o/log.txt"
+      --epochs 30 --val-envs 64 --beta 0.5 --beta-decay 0.7 --temperature 0.1 --eval-envs 0 --expert-eval-envs 0 \
+      2>&1 | tee -a "$o/log.txt"
     mkdir -p /tmp/o_mpc_pack && cp "$o"/*.pt "$o"/*.json "$o/log.txt" /tmp/o_mpc_pack/  # not the labels (tens of MB)
     pack /tmp/o_mpc_pack mpc_dagger
     ;;

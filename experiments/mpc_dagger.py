@@ -27,6 +27,7 @@ import argparse
 import copy
 import json
 import logging
+import math
 import time
 from pathlib import Path
 
@@ -101,8 +102,11 @@ def collect(col: Collector, mpc, actor, steps: int, beta: float, rng) -> dict:
 
 
 def fit(actor, obs: np.ndarray, target: np.ndarray, *, epochs: int, lr: float, batch: int, seed: int,
-        device: str = "cpu") -> list[float]:  # fmt: skip
-    """MSE on the action over (obs, target) on ``device`` (a CUDA device when given); the actor ends on the CPU."""
+        device: str = "cpu", val: tuple[np.ndarray, np.ndarray] | None = None) -> dict:  # fmt: skip
+    """MSE on the action over (obs, target) on ``device`` (a CUDA device when given); the actor ends on the CPU.
+    With ``val`` (obs, target of trajectories not fitted): its MSE after every epoch, and the actor ends at the
+    epoch where it was lowest (early stopping). Returns ``{"train": [...], "val": [...], "best_epoch": k}``
+    (``val`` empty and ``best_epoch`` the last without ``val``)."""
     from warploco.actor import act
 
     dev = torch.device(device if device.startswith("cuda") else "cpu")
@@ -111,7 +115,7 @@ def fit(actor, obs: np.ndarray, target: np.ndarray, *, epochs: int, lr: float, b
     o, t = torch.as_tensor(obs, device=dev), torch.as_tensor(target, device=dev)
     params = [p for n, p in actor.named_parameters() if "obs_normalizer" not in n and p.requires_grad]
     opt = torch.optim.Adam(params, lr=lr)
-    hist = []
+    hist, val_hist, best, best_state = [], [], math.inf, None
     for _ in range(epochs):
         perm = torch.randperm(len(o), generator=g, device=dev)
         tot = 0.0
@@ -123,8 +127,17 @@ def fit(actor, obs: np.ndarray, target: np.ndarray, *, epochs: int, lr: float, b
             opt.step()
             tot += float(loss.detach()) * len(i)
         hist.append(tot / len(o))
+        if val is not None:
+            with torch.no_grad():
+                vo, vt = (torch.as_tensor(x, device=dev) for x in val)
+                val_hist.append(float((act(actor, vo) - vt).square().mean()))
+            if val_hist[-1] < best:
+                best, best_state = val_hist[-1], copy.deepcopy(actor.state_dict())
+    if best_state is not None:
+        actor.load_state_dict(best_state)
     actor.to("cpu")
-    return hist
+    best_epoch = int(np.argmin(val_hist)) + 1 if val_hist else epochs
+    return {"train": hist, "val": val_hist, "best_epoch": best_epoch}
 
 
 def main(argv=None) -> None:
@@ -150,11 +163,15 @@ def main(argv=None) -> None:
     p.add_argument("--engines", nargs="+", default=["mujoco"], choices=["mujoco", "warp"])
     p.add_argument("--backend", choices=["mujoco", "warp"], default="mujoco", help="the MPC's rollouts")
     p.add_argument("--device", default="cpu", help="Warp device of --backend warp (cuda:0 on a GPU)")
+    p.add_argument("--val-envs", type=int, default=0, help="envs whose trajectories are held out of the fit "
+                   "(validation MSE, early stopping)")  # fmt: skip
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--resume", type=Path, help="a previous run's --out: continue from its labels and actor")
     args = p.parse_args(argv)
     if args.rounds < 0:
         raise SystemExit(f"--rounds: expected >= 0, got {args.rounds}")
+    if not 0 <= args.val_envs < args.envs:
+        raise SystemExit(f"--val-envs: expected 0 <= it < --envs {args.envs}, got {args.val_envs}")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s", datefmt="%H:%M:%S")
 
     from warploco.actor import load_actor, policy_cfg_of, save_actor
@@ -172,10 +189,10 @@ def main(argv=None) -> None:
     train_clips = [c for c, n in enumerate(lib.clip_names) if n not in args.holdout]
     actor0, ckpt = load_actor(args.init)
     actor = copy.deepcopy(actor0)
-    obs_all, act_all, rounds = [], [], []
+    obs_all, act_all, env_all, rounds = [], [], [], []
     if args.resume is not None:
-        obs0, act0, rounds = load_run(args.resume, lib, args.holdout)
-        obs_all, act_all = [obs0], [act0]
+        obs0, act0, env0, rounds = load_run(args.resume, lib, args.holdout, envs=args.envs)
+        obs_all, act_all, env_all = [obs0], [act0], [env0]
         actor, _ = load_actor(args.resume / "actor_mpc_dagger.pt")
         log.info("resumed %s: %d rounds, %d labels", args.resume, len(rounds), len(obs0))
     policy_cfg = policy_cfg_of(ckpt)
@@ -190,15 +207,23 @@ def main(argv=None) -> None:
         res = collect(col, mpc, actor, args.steps, beta, rng)
         obs_all.append(res["obs"])
         act_all.append(res["act"])
-        hist = fit(actor, np.concatenate(obs_all), np.concatenate(act_all), epochs=args.epochs, lr=args.lr,
-                   batch=512 if args.envs < 256 else 4096, seed=args.seed + k, device=args.device)  # fmt: skip
+        env_all.append(np.tile(np.arange(args.envs, dtype=np.int32), args.steps))  # rows: (step, env), env fastest
+        obs, target, env = np.concatenate(obs_all), np.concatenate(act_all), np.concatenate(env_all)
+        val = env >= args.envs - args.val_envs  # whole trajectories held out of the fit (early stopping)
+        fr = fit(actor, obs[~val], target[~val], epochs=args.epochs, lr=args.lr, seed=args.seed + k,
+                 batch=512 if args.envs < 256 else 4096, device=args.device,
+                 val=(obs[val], target[val]) if val.any() else None)  # fmt: skip
+        hist = fr["train"]
         rounds.append({"round": k, "beta": beta, "labels": int(sum(len(o) for o in obs_all)), "falls": res["falls"],
                        "episodes": res["episodes"], "mean_episode_s": res["mean_episode_s"],
-                       "fit_first": hist[0], "fit_last": hist[-1], "wall_s": time.perf_counter() - t0})  # fmt: skip
+                       "fit_first": hist[0], "fit_last": hist[-1], "val_best": min(fr["val"], default=None),
+                       "best_epoch": fr["best_epoch"], "wall_s": time.perf_counter() - t0})  # fmt: skip
         rd = rounds[-1]
-        log.info("round %d (beta %.2f): %d labels, %d falls in %d episodes, fit %.4f -> %.4f, %.0f s", k, beta,
-                 rd["labels"], res["falls"], res["episodes"], hist[0], hist[-1], rd["wall_s"])  # fmt: skip
-        save_run(args.out, lib, args.holdout, np.concatenate(obs_all), np.concatenate(act_all), rounds)
+        vb = "-" if rd["val_best"] is None else f"{rd['val_best']:.4f}"
+        log.info("round %d (beta %.2f): %d labels, %d falls in %d episodes, fit %.4f -> %.4f, val %s (epoch %d), "
+                 "%.0f s", k, beta, rd["labels"], res["falls"], res["episodes"], hist[0], hist[-1], vb,
+                 rd["best_epoch"], rd["wall_s"])  # fmt: skip
+        save_run(args.out, lib, args.holdout, obs, target, env, rounds)
         save_actor(args.out / "actor_mpc_dagger.pt", actor, policy_cfg=policy_cfg, env_cfg=env_cfg, meta=meta)
     if not rounds:
         raise SystemExit("no DAgger round: give --rounds >= 1 or --resume a previous run")
@@ -227,18 +252,20 @@ def main(argv=None) -> None:
                   f"{r['finished_frac']:>9.2f} {r['joint_err']:>10.3f}")  # fmt: skip
 
 
-def save_run(out: Path, lib, holdout, obs: np.ndarray, act: np.ndarray, rounds: list[dict]) -> None:
+def save_run(out: Path, lib, holdout, obs: np.ndarray, act: np.ndarray, env: np.ndarray, rounds: list[dict]) -> None:
     """The labels so far and the rounds, each written atomically (the labels first: ``rounds.json`` names
     a label count that ``labels.npz`` holds)."""
     from warploco.atomic import atomic_path, write_text_atomic
 
     with atomic_path(out / "labels.npz") as tmp:
-        np.savez(tmp, obs=obs, act=act, clip_names=np.asarray(lib.clip_names), holdout=np.asarray(sorted(holdout)))
+        np.savez(tmp, obs=obs, act=act, env=env, clip_names=np.asarray(lib.clip_names),
+                 holdout=np.asarray(sorted(holdout)))  # fmt: skip
     write_text_atomic(out / "rounds.json", json.dumps(rounds, indent=1, default=float))
 
 
-def load_run(run: Path, lib, holdout) -> tuple[np.ndarray, np.ndarray, list[dict]]:
-    """``(obs, act, rounds)`` of ``--resume DIR``; ``SystemExit`` naming the file and field when it does not
+def load_run(run: Path, lib, holdout, *, envs: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict]]:
+    """``(obs, act, env, rounds)`` of ``--resume DIR`` (``env``: each label's env; files written before it was
+    saved get ``row % envs``, their rows being (step, env)); ``SystemExit`` naming the file and field when it does not
     belong to this library and held-out set or its label count disagrees with its rounds."""
     for f in ("labels.npz", "rounds.json", "actor_mpc_dagger.pt"):
         if not (run / f).is_file():
@@ -249,6 +276,7 @@ def load_run(run: Path, lib, holdout) -> tuple[np.ndarray, np.ndarray, list[dict
             raise SystemExit(f"{run / 'labels.npz'}: fields {sorted(missing)} missing")
         obs, act, names = z["obs"], z["act"], [str(n) for n in z["clip_names"]]
         held = [str(n) for n in z["holdout"]]
+        env = z["env"] if "env" in z.files else None
     if names != list(lib.clip_names):
         raise SystemExit(f"{run / 'labels.npz'}: field 'clip_names': labels of another library ({names})")
     if held != sorted(holdout):
@@ -258,7 +286,11 @@ def load_run(run: Path, lib, holdout) -> tuple[np.ndarray, np.ndarray, list[dict
     if not rounds or rounds[-1].get("labels") != len(obs) or len(act) != len(obs):
         raise SystemExit(f"{run / 'rounds.json'}: field 'labels': {rounds[-1].get('labels') if rounds else None} "
                          f"!= {len(obs)} observations / {len(act)} actions in labels.npz")  # fmt: skip
-    return obs, act, rounds
+    if env is None:
+        if len(obs) % envs:
+            raise SystemExit(f"{run / 'labels.npz'}: no field 'env' and {len(obs)} labels are not rows of {envs} envs")
+        env = (np.arange(len(obs)) % envs).astype(np.int32)
+    return obs, act, env, rounds
 
 
 def make_mpc(lib, num_envs: int, env_cfg, args, *, seed: int):
