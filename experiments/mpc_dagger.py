@@ -165,6 +165,8 @@ def main(argv=None) -> None:
     p.add_argument("--device", default="cpu", help="Warp device of --backend warp (cuda:0 on a GPU)")
     p.add_argument("--val-envs", type=int, default=0, help="envs whose trajectories are held out of the fit "
                    "(validation MSE, early stopping)")  # fmt: skip
+    p.add_argument("--refit", action="store_true", help="fit the --init actor afresh to all labels every round "
+                   "(default: go on fitting the current actor)")  # fmt: skip
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--resume", type=Path, help="a previous run's --out: continue from its labels and actor")
     args = p.parse_args(argv)
@@ -210,6 +212,8 @@ def main(argv=None) -> None:
         env_all.append(np.tile(np.arange(args.envs, dtype=np.int32), args.steps))  # rows: (step, env), env fastest
         obs, target, env = np.concatenate(obs_all), np.concatenate(act_all), np.concatenate(env_all)
         val = env >= args.envs - args.val_envs  # whole trajectories held out of the fit (early stopping)
+        if args.refit:  # classic DAgger: a fresh fit of the initial actor to the aggregate labels
+            actor = copy.deepcopy(actor0)
         fr = fit(actor, obs[~val], target[~val], epochs=args.epochs, lr=args.lr, seed=args.seed + k,
                  batch=512 if args.envs < 256 else 4096, device=args.device,
                  val=(obs[val], target[val]) if val.any() else None)  # fmt: skip
