@@ -57,6 +57,21 @@ class Collector:
     def restart(self, envs: np.ndarray, min_remaining: int) -> None:
         self.roll.start(self.starts(len(envs), min_remaining), envs=envs)
 
+    def step(self, frames: np.ndarray, action: np.ndarray, min_remaining: int) -> tuple[np.ndarray, np.ndarray]:
+        """Apply ``action`` (E, 19) to every env at its reference ``frames``, advance the frames, and restart the
+        envs that fell or reached their clip's end. Returns ``(fell (E,) bool, restarted env indices)``."""
+        from warploco import robot
+
+        r, q0 = self.roll, robot.H1.default_joint_pos
+        r.qpos, r.qvel = r.dyn.step(r.qpos, r.qvel, q0 + self.env_cfg.control.action_scale * action)
+        r.last_action = action
+        r._frame = torch.as_tensor(np.minimum(frames + 1, self.last[frames]))
+        fell = r.fallen().numpy()
+        envs = np.nonzero(fell | (r._frame.numpy() >= self.last[frames]))[0]
+        if len(envs):
+            self.restart(envs, min_remaining)
+        return fell, envs
+
 
 def collect(col: Collector, mpc, actor, steps: int, beta: float, rng) -> dict:
     """One DAgger round: ``steps`` steps of every env; returns obs, MPC actions, and the survival of this round's
@@ -83,19 +98,12 @@ def collect(col: Collector, mpc, actor, steps: int, beta: float, rng) -> dict:
             a = np.where(use[:, None], a_mpc, a_act)
         else:
             a = a_mpc
-        r.qpos, r.qvel = r.dyn.step(r.qpos, r.qvel, q0 + scale * a)
-        r.last_action = a
-        r._frame = torch.as_tensor(np.minimum(frames + 1, col.last[frames]))
+        fell, envs = col.step(frames, a, min_remaining=50)
         ep += 1
-        fell = r.fallen().numpy()
-        done = fell | (r._frame.numpy() >= col.last[frames])
-        if done.any():
-            envs = np.nonzero(done)[0]
-            falls += int(fell.sum())
-            lengths += ep[envs].tolist()
-            ep[envs] = 0
-            col.restart(envs, min_remaining=50)
-            mpc.reset(envs)
+        falls += int(fell.sum())
+        lengths += ep[envs].tolist()
+        ep[envs] = 0
+        mpc.reset(envs)
     mean_ep = float(np.mean(lengths) * ec.policy_dt) if lengths else None
     return {"obs": np.concatenate(obs_l), "act": np.concatenate(act_l), "falls": falls, "episodes": len(lengths),
             "mean_episode_s": mean_ep}  # fmt: skip
@@ -116,6 +124,7 @@ def fit(actor, obs: np.ndarray, target: np.ndarray, *, epochs: int, lr: float, b
     params = [p for n, p in actor.named_parameters() if "obs_normalizer" not in n and p.requires_grad]
     opt = torch.optim.Adam(params, lr=lr)
     hist, val_hist, best, best_state = [], [], math.inf, None
+    vo, vt = (torch.as_tensor(x, device=dev) for x in val) if val is not None else (None, None)
     for _ in range(epochs):
         perm = torch.randperm(len(o), generator=g, device=dev)
         tot = 0.0
@@ -129,7 +138,6 @@ def fit(actor, obs: np.ndarray, target: np.ndarray, *, epochs: int, lr: float, b
         hist.append(tot / len(o))
         if val is not None:
             with torch.no_grad():
-                vo, vt = (torch.as_tensor(x, device=dev) for x in val)
                 val_hist.append(float((act(actor, vo) - vt).square().mean()))
             if val_hist[-1] < best:
                 best, best_state = val_hist[-1], copy.deepcopy(actor.state_dict())
@@ -218,7 +226,7 @@ def main(argv=None) -> None:
                  batch=512 if args.envs < 256 else 4096, device=args.device,
                  val=(obs[val], target[val]) if val.any() else None)  # fmt: skip
         hist = fr["train"]
-        rounds.append({"round": k, "beta": beta, "labels": int(sum(len(o) for o in obs_all)), "falls": res["falls"],
+        rounds.append({"round": k, "beta": beta, "labels": len(obs), "falls": res["falls"],
                        "episodes": res["episodes"], "mean_episode_s": res["mean_episode_s"],
                        "fit_first": hist[0], "fit_last": hist[-1], "val_best": min(fr["val"], default=None),
                        "best_epoch": fr["best_epoch"], "wall_s": time.perf_counter() - t0})  # fmt: skip

@@ -50,35 +50,22 @@ def label_noise(lib, train_clips, env_cfg, args) -> dict:
         b = (shadow(frames, r.qpos, r.qvel) - q0) / scale
         a_d.append(a)
         a_s.append(b)
-        r.qpos, r.qvel = r.dyn.step(r.qpos, r.qvel, q0 + scale * a)
-        r.last_action = a
-        r._frame = torch.as_tensor(np.minimum(frames + 1, col.last[frames]))
-        done = r.fallen().numpy() | (r._frame.numpy() >= col.last[frames])
-        if done.any():
-            envs = np.nonzero(done)[0]
-            col.restart(envs, min_remaining=50)
-            drive.reset(envs)
-            shadow.reset(envs)
+        _, envs = col.step(frames, a, min_remaining=50)
+        drive.reset(envs)
+        shadow.reset(envs)
     a_d, a_s = np.concatenate(a_d), np.concatenate(a_s)
     d2 = float(np.mean((a_d - a_s) ** 2))
     return {"labels": len(a_d), "noise_mse": 0.5 * d2, "spread_mse": float(np.mean(a_d.var(axis=0))),
             "two_expert_mse": d2}  # fmt: skip
 
 
-def fit_split(args) -> dict:
-    """Train / validation MSE of the actor fitted on the run's labels, split by env."""
+def fit_split(args, obs: np.ndarray, target: np.ndarray, env: np.ndarray, envs: int) -> dict:
+    """Train / validation MSE of the actor fitted on the run's labels (``mpc_dagger.load_run``), split by env."""
     from mpc_dagger import fit
 
     from warploco.actor import act, load_actor
 
-    with np.load(args.run / "labels.npz") as z:
-        obs, target = z["obs"], z["act"]
-    rounds = json.loads((args.run / "rounds.json").read_text())
-    envs = int(json.loads((args.run / "mpc_dagger.json").read_text())["meta"]["args"]["envs"])
-    if len(obs) % envs or len(obs) != rounds[-1]["labels"]:
-        raise SystemExit(f"{args.run}: {len(obs)} labels do not split into {envs} envs per step")
-    env_of = np.arange(len(obs)) % envs  # rows are (round, step, env), env fastest
-    val = env_of >= envs - args.val_envs
+    val = env >= envs - args.val_envs
     actor0, _ = load_actor(args.init)
     o_val, o_tr = torch.as_tensor(obs[val]), torch.as_tensor(obs[~val])
 
@@ -136,9 +123,10 @@ def main(argv=None) -> None:
 
     t0 = time.perf_counter()
     lib = P.load_library(args.motions)
-    load_run(args.run, lib, args.holdout, envs=1)  # the labels belong to this library and held-out set
+    envs = int(json.loads((args.run / "mpc_dagger.json").read_text())["meta"]["args"]["envs"])
+    obs, target, env, _ = load_run(args.run, lib, args.holdout, envs=envs)  # this library and held-out set
     train_clips = [c for c, n in enumerate(lib.clip_names) if n not in args.holdout]
-    fit_res = fit_split(args)
+    fit_res = fit_split(args, obs, target, env, envs)
     noise = label_noise(lib, train_clips, EnvCfg(), args)
     report = {"label_noise": noise, "fit": fit_res, "args": {k: str(v) for k, v in vars(args).items()},
               "wall_s": time.perf_counter() - t0}  # fmt: skip
