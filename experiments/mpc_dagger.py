@@ -74,8 +74,9 @@ class Collector:
 
 
 def collect(col: Collector, mpc, actor, steps: int, beta: float, rng) -> dict:
-    """One DAgger round: ``steps`` steps of every env; returns obs, MPC actions, and the survival of this round's
-    executed policy (episode lengths of completed episodes)."""
+    """One DAgger round: ``steps`` steps of every env; returns obs, MPC actions, each label's reference frame
+    (``frames``: the global library frame the env was at), and the survival of this round's executed policy
+    (episode lengths of completed episodes)."""
     from warploco import robot
     from warploco.actor import act
 
@@ -84,12 +85,13 @@ def collect(col: Collector, mpc, actor, steps: int, beta: float, rng) -> dict:
     col.start_all(min_remaining=50)
     mpc.reset(np.arange(r.num_envs))
     ep = np.zeros(r.num_envs, np.int64)
-    obs_l, act_l, falls, lengths = [], [], 0, []
+    obs_l, act_l, frame_l, falls, lengths = [], [], [], 0, []
     for _ in range(steps):
         frames = r._frame.numpy().copy()
         obs = r._obs()
         a_mpc = (mpc(frames, r.qpos, r.qvel) - q0) / scale
         obs_l.append(obs.numpy().copy())
+        frame_l.append(frames)
         act_l.append(a_mpc.astype(np.float32))
         if beta < 1.0:
             with torch.no_grad():
@@ -105,8 +107,8 @@ def collect(col: Collector, mpc, actor, steps: int, beta: float, rng) -> dict:
         ep[envs] = 0
         mpc.reset(envs)
     mean_ep = float(np.mean(lengths) * ec.policy_dt) if lengths else None
-    return {"obs": np.concatenate(obs_l), "act": np.concatenate(act_l), "falls": falls, "episodes": len(lengths),
-            "mean_episode_s": mean_ep}  # fmt: skip
+    return {"obs": np.concatenate(obs_l), "act": np.concatenate(act_l), "frames": np.concatenate(frame_l),
+            "falls": falls, "episodes": len(lengths), "mean_episode_s": mean_ep}  # fmt: skip
 
 
 def fit(actor, obs: np.ndarray, target: np.ndarray, *, epochs: int, lr: float, batch: int, seed: int,
@@ -199,10 +201,11 @@ def main(argv=None) -> None:
     train_clips = [c for c, n in enumerate(lib.clip_names) if n not in args.holdout]
     actor0, ckpt = load_actor(args.init)
     actor = copy.deepcopy(actor0)
-    obs_all, act_all, env_all, rounds = [], [], [], []
+    obs_all, act_all, env_all, frame_all, rounds = [], [], [], [], []
     if args.resume is not None:
         obs0, act0, env0, rounds = load_run(args.resume, lib, args.holdout, envs=args.envs)
         obs_all, act_all, env_all = [obs0], [act0], [env0]
+        frame_all = [load_frames(args.resume, len(obs0))]
         actor, _ = load_actor(args.resume / "actor_mpc_dagger.pt")
         log.info("resumed %s: %d rounds, %d labels", args.resume, len(rounds), len(obs0))
     policy_cfg = policy_cfg_of(ckpt)
@@ -218,7 +221,9 @@ def main(argv=None) -> None:
         obs_all.append(res["obs"])
         act_all.append(res["act"])
         env_all.append(np.tile(np.arange(args.envs, dtype=np.int32), args.steps))  # rows: (step, env), env fastest
+        frame_all.append(res["frames"])
         obs, target, env = np.concatenate(obs_all), np.concatenate(act_all), np.concatenate(env_all)
+        frames = None if any(f is None for f in frame_all) else np.concatenate(frame_all)
         val = env >= args.envs - args.val_envs  # whole trajectories held out of the fit (early stopping)
         if args.refit:  # classic DAgger: a fresh fit of the initial actor to the aggregate labels
             actor = copy.deepcopy(actor0)
@@ -235,7 +240,7 @@ def main(argv=None) -> None:
         log.info("round %d (beta %.2f): %d labels, %d falls in %d episodes, fit %.4f -> %.4f, val %s (epoch %d), "
                  "%.0f s", k, beta, rd["labels"], res["falls"], res["episodes"], hist[0], hist[-1], vb,
                  rd["best_epoch"], rd["wall_s"])  # fmt: skip
-        save_run(args.out, lib, args.holdout, obs, target, env, rounds)
+        save_run(args.out, lib, args.holdout, obs, target, env, rounds, frames=frames)
         save_actor(args.out / "actor_mpc_dagger.pt", actor, policy_cfg=policy_cfg, env_cfg=env_cfg, meta=meta)
     if not rounds:
         raise SystemExit("no DAgger round: give --rounds >= 1 or --resume a previous run")
@@ -264,14 +269,17 @@ def main(argv=None) -> None:
                   f"{r['finished_frac']:>9.2f} {r['joint_err']:>10.3f}")  # fmt: skip
 
 
-def save_run(out: Path, lib, holdout, obs: np.ndarray, act: np.ndarray, env: np.ndarray, rounds: list[dict]) -> None:
+def save_run(out: Path, lib, holdout, obs: np.ndarray, act: np.ndarray, env: np.ndarray, rounds: list[dict], *,
+             frames: np.ndarray | None = None) -> None:  # fmt: skip
     """The labels so far and the rounds, each written atomically (the labels first: ``rounds.json`` names
-    a label count that ``labels.npz`` holds)."""
+    a label count that ``labels.npz`` holds); ``frames``: each label's global reference frame (when every
+    round recorded it)."""
     from warploco.atomic import atomic_path, write_text_atomic
 
+    extra = {} if frames is None else {"frames": np.asarray(frames, dtype=np.int64)}
     with atomic_path(out / "labels.npz") as tmp:
         np.savez(tmp, obs=obs, act=act, env=env, clip_names=np.asarray(lib.clip_names),
-                 holdout=np.asarray(sorted(holdout)))  # fmt: skip
+                 holdout=np.asarray(sorted(holdout)), **extra)  # fmt: skip
     write_text_atomic(out / "rounds.json", json.dumps(rounds, indent=1, default=float))
 
 
@@ -303,6 +311,18 @@ def load_run(run: Path, lib, holdout, *, envs: int) -> tuple[np.ndarray, np.ndar
             raise SystemExit(f"{run / 'labels.npz'}: no field 'env' and {len(obs)} labels are not rows of {envs} envs")
         env = (np.arange(len(obs)) % envs).astype(np.int32)
     return obs, act, env, rounds
+
+
+def load_frames(run: Path, n: int | None = None) -> np.ndarray | None:
+    """Each label's global reference frame from ``run/labels.npz`` (None for files written before it was
+    saved); ``SystemExit`` when it does not have one frame per label."""
+    with np.load(run / "labels.npz") as z:
+        if "frames" not in z.files:
+            return None
+        frames, count = z["frames"], len(z["obs"]) if n is None else n
+    if frames.shape != (count,):
+        raise SystemExit(f"{run / 'labels.npz'}: field 'frames': shape {frames.shape}, expected ({count},)")
+    return frames
 
 
 def make_mpc(lib, num_envs: int, env_cfg, args, *, seed: int):

@@ -108,9 +108,14 @@ def test_mpc_dagger_resume_files_checked(tmp_path, cmu_lib):
     obs, act = np.zeros((6, 4), np.float32), np.ones((6, 19), np.float32)
     hold = ["cmu_02_01_walk"]
     MD.save_run(tmp_path, cmu_lib, hold, obs, act, np.arange(6) % 3, [{"round": 0, "labels": 6}])
+    assert MD.load_frames(tmp_path) is None  # a run saved without frames
+    MD.save_run(tmp_path, cmu_lib, hold, obs, act, np.arange(6) % 3, [{"round": 0, "labels": 6}], frames=np.arange(6))
     (tmp_path / "actor_mpc_dagger.pt").write_bytes(b"")  # load_run checks it exists; load_actor reads it
     o, a, env, rounds = MD.load_run(tmp_path, cmu_lib, hold, envs=3)
     assert o.shape == (6, 4) and a.shape == (6, 19) and env.tolist() == [0, 1, 2, 0, 1, 2] and rounds[0]["labels"] == 6
+    assert MD.load_frames(tmp_path).tolist() == list(range(6))
+    with pytest.raises(SystemExit, match="field 'frames'"):
+        MD.load_frames(tmp_path, 7)
     with pytest.raises(SystemExit, match="field 'holdout'"):
         MD.load_run(tmp_path, cmu_lib, [], envs=3)
     (tmp_path / "rounds.json").write_text(json.dumps([{"round": 0, "labels": 7}]))
