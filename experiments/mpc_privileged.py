@@ -74,17 +74,20 @@ class Student(nn.Module):
 
 
 def fit_student(x: np.ndarray, y: np.ndarray, val: np.ndarray, *, epochs: int, lr: float, batch: int,
-                seed: int) -> tuple[Student, dict]:  # fmt: skip
-    """MSE fit on the rows ``~val``, the ``val`` rows' MSE after every epoch, the best epoch kept."""
+                seed: int, device: str = "cpu", hidden=(512, 256, 128), weight_decay: float = 0.0,
+                ) -> tuple[Student, dict]:  # fmt: skip
+    """MSE fit on the rows ``~val``, the ``val`` rows' MSE after every epoch, the best epoch kept (on ``device``;
+    the model is returned on the CPU)."""
     torch.manual_seed(seed)
-    xt, yt = torch.as_tensor(x[~val]), torch.as_tensor(y[~val])
-    xv, yv = torch.as_tensor(x[val]), torch.as_tensor(y[val])
-    model = Student(xt)
-    opt = torch.optim.Adam(model.parameters(), lr=lr)
-    g = torch.Generator().manual_seed(seed)
+    dev = torch.device(device)
+    xt, yt = torch.as_tensor(x[~val], device=dev), torch.as_tensor(y[~val], device=dev)
+    xv, yv = torch.as_tensor(x[val], device=dev), torch.as_tensor(y[val], device=dev)
+    model = Student(xt, hidden=tuple(hidden)).to(dev)
+    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay)
+    g = torch.Generator(device=dev).manual_seed(seed)
     train_h, val_h, best, best_state = [], [], math.inf, None
     for _ in range(epochs):
-        perm = torch.randperm(len(xt), generator=g)
+        perm = torch.randperm(len(xt), generator=g, device=dev)
         tot = 0.0
         for s in range(0, len(xt), batch):
             i = perm[s : s + batch]
@@ -101,7 +104,7 @@ def fit_student(x: np.ndarray, y: np.ndarray, val: np.ndarray, *, epochs: int, l
     if best_state is not None:
         model.load_state_dict(best_state)
     k = int(np.nanargmin(val_h)) if len(xv) else epochs - 1
-    return model.eval(), {"train_mse": train_h[k], "val_mse": val_h[k], "best_epoch": k + 1, "epochs": epochs}
+    return model.cpu().eval(), {"train_mse": train_h[k], "val_mse": val_h[k], "best_epoch": k + 1, "epochs": epochs}
 
 
 def student_policy(model: Student, lib, *, reference: bool):
@@ -132,8 +135,11 @@ def main(argv=None) -> None:
     p.add_argument("--epochs", type=int, default=60)
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--batch", type=int, default=512)
-    p.add_argument("--eval-envs", type=int, default=64)
+    p.add_argument("--hidden", type=int, nargs="+", default=[512, 256, 128], help="the students' hidden layers")
+    p.add_argument("--weight-decay", type=float, default=0.0, help="AdamW weight decay (0: Adam)")
+    p.add_argument("--eval-envs", type=int, default=64, help="envs per clip kind of the table; 0: fits only")
     p.add_argument("--eval-horizon-s", type=float, default=4.0)
+    p.add_argument("--device", default="cpu", help="torch device of the fits (cuda:0 on a GPU)")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s", datefmt="%H:%M:%S")
@@ -161,15 +167,18 @@ def main(argv=None) -> None:
     for name, x in (("student_goal", obs), ("student_reference", np.concatenate([obs, ref], 1))):
         x, y = x.astype(np.float32), act.astype(np.float32)
         students[name], fits[name] = fit_student(x, y, val, epochs=args.epochs, lr=args.lr, batch=args.batch,
-                                                 seed=args.seed)  # fmt: skip
+                                                 seed=args.seed, device=args.device, hidden=args.hidden,
+                                                 weight_decay=args.weight_decay)  # fmt: skip
         log.info("%s: train MSE %.4f, val MSE %.4f (epoch %d)", name, fits[name]["train_mse"], fits[name]["val_mse"],
                  fits[name]["best_epoch"])  # fmt: skip
     run_actor, _ = load_actor(args.run / "actor_mpc_dagger.pt")
     cfg = CL.ClosedLoopCfg(num_envs=args.eval_envs, horizon_s=args.eval_horizon_s, seed=args.seed + 1000)
     experts = {n: student_policy(m, lib, reference=n == "student_reference") for n, m in students.items()}
-    rows = CL.measure(lib, {"run_actor": run_actor}, cfg, clips=list(args.holdout), engine="mujoco",
-                      env_cfg=EnvCfg(), experts=experts)  # fmt: skip
-    print(CL.format_table(rows, title="C MuJoCo, held-out clips"))
+    rows = []
+    if args.eval_envs > 0:
+        rows = CL.measure(lib, {"run_actor": run_actor}, cfg, clips=list(args.holdout), engine="mujoco",
+                          env_cfg=EnvCfg(), experts=experts)  # fmt: skip
+        print(CL.format_table(rows, title="C MuJoCo, held-out clips"))
     report = {"labels": len(obs), "val_labels": int(val.sum()), "rounds": len(rounds), "fits": fits, "rows": rows,
               "wall_s": time.perf_counter() - t0,
               "meta": {"script": "experiments/mpc_privileged.py", "args": {k: str(v) for k, v in vars(args).items()},
