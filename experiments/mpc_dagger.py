@@ -166,6 +166,8 @@ def main(argv=None) -> None:
     p.add_argument("--temperature", type=float, default=0.0, help="MPPI temperature (x the cost spread); 0: argmin")
     p.add_argument("--beta-decay", type=float, default=1.0, help="beta of round k >= 1: beta * beta_decay^(k-1)")
     p.add_argument("--horizon", type=int, default=20)
+    p.add_argument("--experts", type=int, default=1, help="label = the mean of this many independent experts "
+                   "(their label noise / K, K times the cost)")  # fmt: skip
     p.add_argument("--eval-envs", type=int, default=32, help="envs per clip kind of the table; 0: no table")
     p.add_argument("--eval-horizon-s", type=float, default=6.0)
     p.add_argument("--expert-eval-envs", type=int, default=8, help="envs per clip kind of the MPC expert's row "
@@ -180,8 +182,8 @@ def main(argv=None) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--resume", type=Path, help="a previous run's --out: continue from its labels and actor")
     args = p.parse_args(argv)
-    if args.rounds < 0:
-        raise SystemExit(f"--rounds: expected >= 0, got {args.rounds}")
+    if args.rounds < 0 or args.experts < 1:
+        raise SystemExit(f"--rounds >= 0 and --experts >= 1 expected, got {args.rounds}, {args.experts}")
     if not 0 <= args.val_envs < args.envs:
         raise SystemExit(f"--val-envs: expected 0 <= it < --envs {args.envs}, got {args.val_envs}")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s", datefmt="%H:%M:%S")
@@ -326,10 +328,15 @@ def load_frames(run: Path, n: int | None = None) -> np.ndarray | None:
 
 
 def make_mpc(lib, num_envs: int, env_cfg, args, *, seed: int):
+    """The expert: one :class:`BatchedMpc`, or with ``--experts K`` > 1 the mean of K independent ones."""
     from warploco.imitation import mpc as M
 
-    cfg = M.MpcCfg(samples=args.samples, horizon=args.horizon, temperature=args.temperature, seed=seed)
-    return M.BatchedMpc(lib, num_envs, env_cfg, cfg, backend=args.backend, device=args.device)
+    def one(s):
+        cfg = M.MpcCfg(samples=args.samples, horizon=args.horizon, temperature=args.temperature, seed=s)
+        return M.BatchedMpc(lib, num_envs, env_cfg, cfg, backend=args.backend, device=args.device)
+
+    k = getattr(args, "experts", 1)
+    return one(seed) if k == 1 else M.MpcEnsemble([one(seed + 7919 * i) for i in range(k)])
 
 
 def mpc_rows(lib, names, cfg, env_cfg, args) -> list[dict]:

@@ -127,3 +127,17 @@ def test_mpc_dagger_resume_files_checked(tmp_path, cmu_lib):
     (tmp_path / "labels.npz").unlink()
     with pytest.raises(SystemExit, match="no labels.npz"):
         MD.load_run(tmp_path, cmu_lib, hold, envs=3)
+
+
+def test_ensemble_is_the_mean_of_its_experts(cmu_lib):
+    """MpcEnsemble's target is the mean of independent experts' targets in the same state (each expert's own
+    seed and warm start), and it refuses experts of different env counts."""
+    cfg = lambda s: M.MpcCfg(samples=4, horizon=2, knot=1, temperature=0.5, seed=s)  # noqa: E731 (MPPI: every plan counts)
+    g = np.array([_walk(cmu_lib) + 5])
+    qpos, qvel = cmu_lib.qpos_qvel(g)
+    alone = [M.BatchedMpc(cmu_lib, 1, cfg=cfg(s))(g, qpos, qvel) for s in (0, 1)]
+    ens = M.MpcEnsemble([M.BatchedMpc(cmu_lib, 1, cfg=cfg(s)) for s in (0, 1)])
+    np.testing.assert_allclose(ens(g, qpos, qvel), 0.5 * (alone[0] + alone[1]), atol=1e-12)
+    assert np.abs(alone[0] - alone[1]).max() > 1e-6  # two seeds, two labels: the mean is not one of them
+    with pytest.raises(ValueError, match="one env count"):
+        M.MpcEnsemble([M.BatchedMpc(cmu_lib, 1, cfg=cfg(0)), M.BatchedMpc(cmu_lib, 2, cfg=cfg(0))])

@@ -204,3 +204,23 @@ class BatchedMpc:
         self.best = torch.cat([chosen[:, 1:], chosen[:, -1:]], 1)
         self.last_cost = cost
         return self._clip_targets(self.u_ff[idx[:, 0]] + chosen[:, 0]).double().cpu().numpy()
+
+
+class MpcEnsemble:
+    """The mean PD target of ``len(experts)`` independent :class:`BatchedMpc` (own seeds, own warm-start plans)
+    in the same states: a lower-variance label of the same planner (its label noise falls as 1 / K), at K
+    times the cost. The interface of :class:`BatchedMpc` (``__call__``, ``reset``, ``num_envs``)."""
+
+    def __init__(self, experts: list[BatchedMpc]):
+        if not experts or len({e.num_envs for e in experts}) != 1:
+            counts = [e.num_envs for e in experts]
+            raise ValueError(f"MpcEnsemble: expected >= 1 experts of one env count, got {counts}")
+        self.experts = list(experts)
+        self.num_envs = experts[0].num_envs
+
+    def reset(self, envs=None) -> None:
+        for e in self.experts:
+            e.reset(envs)
+
+    def __call__(self, frames, qpos, qvel) -> np.ndarray:
+        return np.mean([e(frames, qpos, qvel) for e in self.experts], axis=0)
