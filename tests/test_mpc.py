@@ -141,3 +141,19 @@ def test_ensemble_is_the_mean_of_its_experts(cmu_lib):
     assert np.abs(alone[0] - alone[1]).max() > 1e-6  # two seeds, two labels: the mean is not one of them
     with pytest.raises(ValueError, match="one env count"):
         M.MpcEnsemble([M.BatchedMpc(cmu_lib, 1, cfg=cfg(0)), M.BatchedMpc(cmu_lib, 2, cfg=cfg(0))])
+
+
+def test_frame_noise_without_warm_start_is_a_function_of_state_and_frame(cmu_lib):
+    """MpcCfg(frame_noise=True, warm_start=False): the same state at the same frame gets the same label whatever
+    the expert did before (its history, the other envs of the batch); with a warm start, the history changes it."""
+    g0 = _walk(cmu_lib) + 5
+    g = np.array([g0, g0 + 7])
+    qpos, qvel = cmu_lib.qpos_qvel(g)
+    mk = lambda **kw: M.BatchedMpc(cmu_lib, 2, cfg=M.MpcCfg(samples=4, horizon=2, knot=1, temperature=0.5, **kw))  # noqa: E731
+    fresh, busy = mk(frame_noise=True, warm_start=False), mk(frame_noise=True, warm_start=False)
+    busy(g + 3, *cmu_lib.qpos_qvel(g + 3))  # another history
+    busy(g[::-1].copy(), qpos[::-1].copy(), qvel[::-1].copy())
+    np.testing.assert_array_equal(fresh(g, qpos, qvel), busy(g, qpos, qvel))
+    warm_fresh, warm_busy = mk(frame_noise=True), mk(frame_noise=True)
+    warm_busy(g + 3, *cmu_lib.qpos_qvel(g + 3))
+    assert np.abs(warm_fresh(g, qpos, qvel) - warm_busy(g, qpos, qvel)).max() > 1e-6

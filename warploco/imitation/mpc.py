@@ -48,6 +48,12 @@ class MpcCfg:
     w_z: float = 10.0
     w_fall: float = 100.0
     seed: int = 0
+    warm_start: bool = True
+    """Centre the offsets on the env's previous best plan, shifted by one step (False: on zero, every call)."""
+    frame_noise: bool = False
+    """Draw each env's plan noise from a generator seeded by ``(seed, the env's reference frame)`` instead of one
+    running generator. With ``warm_start=False`` the expert is then a deterministic function of the state and
+    the frame: its label has no noise a student cannot see."""
 
     def validate(self) -> None:
         for name in ("samples", "horizon", "knot"):
@@ -174,7 +180,16 @@ class BatchedMpc:
             raise ValueError(f"BatchedMpc: {e} states for {self.num_envs} envs")
         idx = torch.minimum(f[:, None] + torch.arange(h, device=dev)[None], self.last[f][:, None])  # (E, H)
         nk = -(-h // c.knot)
-        noise = c.sigma * torch.randn(e, n, nk, robot.NUM_JOINTS, generator=self.gen, device=dev, dtype=dt)
+        if c.frame_noise:
+            g, shape = torch.Generator(device=dev), (n, nk, robot.NUM_JOINTS)
+            noise = c.sigma * torch.stack([
+                torch.randn(shape, generator=g.manual_seed(c.seed * 1_000_003 + int(fi)), device=dev, dtype=dt)
+                for fi in f.tolist()
+            ])  # fmt: skip
+        else:
+            noise = c.sigma * torch.randn(e, n, nk, robot.NUM_JOINTS, generator=self.gen, device=dev, dtype=dt)
+        if not c.warm_start:
+            self.best.zero_()
         off = self.best[:, None] + noise.repeat_interleave(c.knot, dim=2)[:, :, :h]  # (E, N, H, 19)
         off[:, 0] = self.best
         off[:, 1] = 0.0
