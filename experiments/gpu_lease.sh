@@ -13,6 +13,8 @@
 #   bash experiments/gpu_lease.sh mpc_dagger [LIMIT_S]        experiments/mpc_dagger.py (MPC on MuJoCo Warp) -> $OUT/mpc_dagger.tgz
 #                                                             (resumes the labels of an earlier call on this machine)
 #   bash experiments/gpu_lease.sh mpc_eval [ENVS]             its actor's closed-loop table, both engines -> $OUT/mpc_eval.tgz
+#   bash experiments/gpu_lease.sh mpc_priv                    goal-only vs reference-observing students on its labels
+#                                                             (experiments/mpc_privileged.py) -> $OUT/mpc_priv.tgz
 #
 # Prerequisite on the machine: the staged site (. /tmp/site/env.sh). The motion set is built once per
 # machine into /tmp/lib/default.npz.
@@ -115,6 +117,14 @@ case $job in
     mkdir -p /tmp/o_mpc_evpack && cp /tmp/o_mpc_eval/mpc_dagger.json /tmp/o_mpc_evpack/warp.json
     cp /tmp/o_mpc_eval_mj/mpc_dagger.json /tmp/o_mpc_evpack/mujoco.json; cp /tmp/o_mpc_eval*_log.txt /tmp/o_mpc_evpack/
     pack /tmp/o_mpc_evpack mpc_eval
+    ;;
+  mpc_priv)  # issue 17: does the observation limit the distilled actor? (the mpc_dagger job's labels, same machine)
+    hold="cmu_02_01_walk Synthetic/walk_turn_right_poses Synthetic/sidestep_right_poses"
+    mkdir -p /tmp/o_mpc_priv
+    timeout 400 python experiments/mpc_privileged.py --motions /tmp/lib/default.npz --run /tmp/o_mpc --holdout $hold \
+      --out /tmp/o_mpc_priv --envs 1024 --val-envs 64 --device cuda:0 --epochs 30 --batch 4096 --eval-envs 256 \
+      --eval-horizon-s 4 2>&1 | tee /tmp/o_mpc_priv/log.txt
+    pack /tmp/o_mpc_priv mpc_priv
     ;;
   *)
     echo "gpu_lease.sh: unknown job $job" >&2
