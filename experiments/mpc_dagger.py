@@ -330,6 +330,17 @@ def load_frames(run: Path, n: int | None = None) -> np.ndarray | None:
     return frames
 
 
+def load_run_with_frames(run: Path, lib, holdout, *, envs: int):
+    """``(obs, act, env, frames, rounds)`` of a run whose ``labels.npz`` has each label's reference frame
+    (:func:`load_run`'s checks); ``SystemExit`` naming the file when it has none."""
+    obs, act, env, rounds = load_run(run, lib, holdout, envs=envs)
+    frames = load_frames(run, len(obs))
+    if frames is None:
+        raise SystemExit(f"{run / 'labels.npz'}: no field 'frames' (written before mpc_dagger.py saved them: "
+                         "rerun it)")  # fmt: skip
+    return obs, act, env, frames, rounds
+
+
 def make_mpc(lib, num_envs: int, env_cfg, args, *, seed: int):
     """The expert: one :class:`BatchedMpc`, or with ``--experts K`` > 1 the mean of K independent ones."""
     from warploco.imitation import mpc as M

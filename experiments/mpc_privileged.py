@@ -144,7 +144,7 @@ def main(argv=None) -> None:
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s", datefmt="%H:%M:%S")
 
-    from mpc_dagger import load_frames, load_run
+    from mpc_dagger import load_run_with_frames
 
     from warploco.actor import load_actor
     from warploco.atomic import write_text_atomic
@@ -154,11 +154,7 @@ def main(argv=None) -> None:
 
     t0 = time.perf_counter()
     lib = P.load_library(args.motions)
-    obs, act, env, rounds = load_run(args.run, lib, args.holdout, envs=args.envs)
-    frames = load_frames(args.run, len(obs))
-    if frames is None:
-        raise SystemExit(f"{args.run / 'labels.npz'}: no field 'frames' (rerun mpc_dagger.py: it saves them since "
-                         "the label frames were added)")  # fmt: skip
+    obs, act, env, frames, rounds = load_run_with_frames(args.run, lib, args.holdout, envs=args.envs)
     val = env >= args.envs - args.val_envs
     if not val.any() or val.all():
         raise SystemExit(f"--val-envs {args.val_envs} of --envs {args.envs}: no train or no validation labels")

@@ -137,7 +137,7 @@ def main(argv=None) -> None:
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s", datefmt="%H:%M:%S")
 
-    from mpc_dagger import load_frames, load_run
+    from mpc_dagger import load_run_with_frames
     from mpc_privileged import fit_student, student_policy
 
     from warploco.atomic import write_text_atomic
@@ -147,10 +147,7 @@ def main(argv=None) -> None:
 
     t0 = time.perf_counter()
     lib = P.load_library(args.motions)
-    obs, act, env, rounds = load_run(args.run, lib, args.holdout, envs=args.envs)
-    frames = load_frames(args.run, len(obs))
-    if frames is None:
-        raise SystemExit(f"{args.run / 'labels.npz'}: no field 'frames' (rerun mpc_dagger.py)")
+    obs, act, env, frames, rounds = load_run_with_frames(args.run, lib, args.holdout, envs=args.envs)
     sizes = np.diff([0] + [r["labels"] for r in rounds]).tolist()
     eps = episodes(frames, env, sizes, args.envs)
     is_val = [bool(env[e[0]] >= args.envs - args.val_envs) for e in eps]

@@ -116,6 +116,10 @@ def test_mpc_dagger_resume_files_checked(tmp_path, cmu_lib):
     assert MD.load_frames(tmp_path).tolist() == list(range(6))
     with pytest.raises(SystemExit, match="field 'frames'"):
         MD.load_frames(tmp_path, 7)
+    assert MD.load_run_with_frames(tmp_path, cmu_lib, hold, envs=3)[3].tolist() == list(range(6))
+    MD.save_run(tmp_path, cmu_lib, hold, obs, act, np.arange(6) % 3, [{"round": 0, "labels": 6}])  # no frames
+    with pytest.raises(SystemExit, match="no field 'frames'"):
+        MD.load_run_with_frames(tmp_path, cmu_lib, hold, envs=3)
     with pytest.raises(SystemExit, match="field 'holdout'"):
         MD.load_run(tmp_path, cmu_lib, [], envs=3)
     (tmp_path / "rounds.json").write_text(json.dumps([{"round": 0, "labels": 7}]))
