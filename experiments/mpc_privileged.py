@@ -124,8 +124,8 @@ def student_policy(model: Student, lib, *, reference: bool):
     return make
 
 
-def main(argv=None) -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+def add_run_arguments(p: argparse.ArgumentParser) -> None:
+    """The arguments of a student fit on an ``mpc_dagger.py`` run (this script's and ``mpc_recurrent.py``'s)."""
     p.add_argument("--motions", type=Path, required=True)
     p.add_argument("--run", type=Path, required=True, help="an mpc_dagger.py --out that saved label frames")
     p.add_argument("--holdout", nargs="+", required=True)
@@ -134,6 +134,11 @@ def main(argv=None) -> None:
     p.add_argument("--val-envs", type=int, default=2, help="the run's --val-envs (the same trajectories held out)")
     p.add_argument("--epochs", type=int, default=60)
     p.add_argument("--lr", type=float, default=1e-3)
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    add_run_arguments(p)
     p.add_argument("--batch", type=int, default=512)
     p.add_argument("--hidden", type=int, nargs="+", default=[512, 256, 128], help="the students' hidden layers")
     p.add_argument("--weight-decay", type=float, default=0.0, help="AdamW weight decay (0: Adam)")

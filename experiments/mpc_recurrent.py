@@ -121,15 +121,10 @@ def recurrent_policy(model: Recurrent):
 
 
 def main(argv=None) -> None:
+    from mpc_privileged import add_run_arguments
+
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--motions", type=Path, required=True)
-    p.add_argument("--run", type=Path, required=True, help="an mpc_dagger.py --out that saved label frames")
-    p.add_argument("--holdout", nargs="+", required=True)
-    p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--envs", type=int, default=16, help="the run's --envs")
-    p.add_argument("--val-envs", type=int, default=2, help="the run's --val-envs (the same trajectories held out)")
-    p.add_argument("--epochs", type=int, default=60)
-    p.add_argument("--lr", type=float, default=1e-3)
+    add_run_arguments(p)
     p.add_argument("--batch", type=int, default=16, help="episodes per batch")
     p.add_argument("--eval-envs", type=int, default=64)
     p.add_argument("--eval-horizon-s", type=float, default=4.0)
