@@ -122,7 +122,7 @@ case $job in
     hold="cmu_02_01_walk Synthetic/walk_turn_right_poses Synthetic/sidestep_right_poses"
     mkdir -p /tmp/o_mpc_priv
     timeout 400 python experiments/mpc_privileged.py --motions /tmp/lib/default.npz --run /tmp/o_mpc --holdout $hold \
-      --out /tmp/o_mpc_priv --envs 1024 --val-envs 64 --device cuda:0 --epochs 30 --batch 4096 --eval-envs 256 \
+      --out /tmp/o_mpc_priv --val-envs 64 --device cuda:0 --epochs 30 --batch 4096 --eval-envs 256 \
       --eval-horizon-s 4 2>&1 | tee /tmp/o_mpc_priv/log.txt
     pack /tmp/o_mpc_priv mpc_priv
     ;;

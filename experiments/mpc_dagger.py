@@ -112,19 +112,25 @@ def collect(col: Collector, mpc, actor, steps: int, beta: float, rng) -> dict:
 
 
 def fit(actor, obs: np.ndarray, target: np.ndarray, *, epochs: int, lr: float, batch: int, seed: int,
-        device: str = "cpu", val: tuple[np.ndarray, np.ndarray] | None = None) -> dict:  # fmt: skip
+        device: str = "cpu", val: tuple[np.ndarray, np.ndarray] | None = None, predict=None,
+        weight_decay: float = 0.0) -> dict:  # fmt: skip
     """MSE on the action over (obs, target) on ``device`` (a CUDA device when given); the actor ends on the CPU.
     With ``val`` (obs, target of trajectories not fitted): its MSE after every epoch, and the actor ends at the
-    epoch where it was lowest (early stopping). Returns ``{"train": [...], "val": [...], "best_epoch": k}``
-    (``val`` empty and ``best_epoch`` the last without ``val``)."""
+    epoch where it was lowest (early stopping). ``predict(actor, obs)``: the action (default: the rsl-rl
+    actor's, :func:`warploco.actor.act`; a plain module: ``lambda m, x: m(x)``); ``weight_decay`` > 0: AdamW.
+    Returns ``{"train": [...], "val": [...], "best_epoch": k}`` (``val`` empty and ``best_epoch`` the last
+    without ``val``)."""
     from warploco.actor import act
 
+    predict = predict or act
     dev = torch.device(device if device.startswith("cuda") else "cpu")
     actor.to(dev)
     g = torch.Generator(device=dev).manual_seed(seed)
     o, t = torch.as_tensor(obs, device=dev), torch.as_tensor(target, device=dev)
     params = [p for n, p in actor.named_parameters() if "obs_normalizer" not in n and p.requires_grad]
-    opt = torch.optim.Adam(params, lr=lr)
+    opt = (
+        torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay) if weight_decay else torch.optim.Adam(params, lr=lr)
+    )
     hist, val_hist, best, best_state = [], [], math.inf, None
     vo, vt = (torch.as_tensor(x, device=dev) for x in val) if val is not None else (None, None)
     for _ in range(epochs):
@@ -132,7 +138,7 @@ def fit(actor, obs: np.ndarray, target: np.ndarray, *, epochs: int, lr: float, b
         tot = 0.0
         for s in range(0, len(o), batch):
             i = perm[s : s + batch]
-            loss = (act(actor, o[i]) - t[i]).square().mean()
+            loss = (predict(actor, o[i]) - t[i]).square().mean()
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -140,7 +146,7 @@ def fit(actor, obs: np.ndarray, target: np.ndarray, *, epochs: int, lr: float, b
         hist.append(tot / len(o))
         if val is not None:
             with torch.no_grad():
-                val_hist.append(float((act(actor, vo) - vt).square().mean()))
+                val_hist.append(float((predict(actor, vo) - vt).square().mean()))
             if val_hist[-1] < best:
                 best, best_state = val_hist[-1], copy.deepcopy(actor.state_dict())
     if best_state is not None:
@@ -288,10 +294,13 @@ def save_run(out: Path, lib, holdout, obs: np.ndarray, act: np.ndarray, env: np.
     write_text_atomic(out / "rounds.json", json.dumps(rounds, indent=1, default=float))
 
 
-def load_run(run: Path, lib, holdout, *, envs: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict]]:
-    """``(obs, act, env, rounds)`` of ``--resume DIR`` (``env``: each label's env; files written before it was
-    saved get ``row % envs``, their rows being (step, env)); ``SystemExit`` naming the file and field when it does not
-    belong to this library and held-out set or its label count disagrees with its rounds."""
+def load_run(
+    run: Path, lib, holdout, *, envs: int | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict]]:
+    """``(obs, act, env, rounds)`` of ``--resume DIR`` (``env``: each label's env, so the run's env count is
+    ``env.max() + 1``; files written before it was saved get ``row % envs``, their rows being (step, env), with
+    ``envs`` from the run's ``mpc_dagger.json`` when not given); ``SystemExit`` naming the file and field when it
+    does not belong to this library and held-out set or its label count disagrees with its rounds."""
     for f in ("labels.npz", "rounds.json", "actor_mpc_dagger.pt"):
         if not (run / f).is_file():
             raise SystemExit(f"--resume {run}: no {f} (expected a previous mpc_dagger.py --out)")
@@ -312,6 +321,13 @@ def load_run(run: Path, lib, holdout, *, envs: int) -> tuple[np.ndarray, np.ndar
         raise SystemExit(f"{run / 'rounds.json'}: field 'labels': {rounds[-1].get('labels') if rounds else None} "
                          f"!= {len(obs)} observations / {len(act)} actions in labels.npz")  # fmt: skip
     if env is None:
+        if envs is None:
+            report = run / "mpc_dagger.json"
+            if not report.is_file():
+                raise SystemExit(
+                    f"{run / 'labels.npz'}: no field 'env' and no {report.name} to read the run's --envs from"
+                )
+            envs = int(json.loads(report.read_text())["meta"]["args"]["envs"])
         if len(obs) % envs:
             raise SystemExit(f"{run / 'labels.npz'}: no field 'env' and {len(obs)} labels are not rows of {envs} envs")
         env = (np.arange(len(obs)) % envs).astype(np.int32)
@@ -330,7 +346,7 @@ def load_frames(run: Path, n: int | None = None) -> np.ndarray | None:
     return frames
 
 
-def load_run_with_frames(run: Path, lib, holdout, *, envs: int):
+def load_run_with_frames(run: Path, lib, holdout, *, envs: int | None = None):
     """``(obs, act, env, frames, rounds)`` of a run whose ``labels.npz`` has each label's reference frame
     (:func:`load_run`'s checks); ``SystemExit`` naming the file when it has none."""
     obs, act, env, rounds = load_run(run, lib, holdout, envs=envs)

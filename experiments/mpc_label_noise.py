@@ -110,7 +110,6 @@ def main(argv=None) -> None:
     p.add_argument("--report-every", type=int, default=20)
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--val-envs", type=int, default=2)
-    p.add_argument("--run-envs", type=int, help="the run's --envs (default: from its mpc_dagger.json)")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s", datefmt="%H:%M:%S")
@@ -124,13 +123,8 @@ def main(argv=None) -> None:
 
     t0 = time.perf_counter()
     lib = P.load_library(args.motions)
-    envs = args.run_envs
-    if envs is None:
-        report_file = args.run / "mpc_dagger.json"
-        if not report_file.is_file():
-            raise SystemExit(f"--run {args.run}: no mpc_dagger.json (a run cut short): give its --envs as --run-envs")
-        envs = int(json.loads(report_file.read_text())["meta"]["args"]["envs"])
-    obs, target, env, _ = load_run(args.run, lib, args.holdout, envs=envs)  # this library and held-out set
+    obs, target, env, _ = load_run(args.run, lib, args.holdout)  # this library and held-out set
+    envs = int(env.max()) + 1  # the run's --envs
     train_clips = [c for c, n in enumerate(lib.clip_names) if n not in args.holdout]
     fit_res = fit_split(args, obs, target, env, envs)
     noise = label_noise(lib, train_clips, EnvCfg(), args)

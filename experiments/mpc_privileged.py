@@ -22,10 +22,8 @@ tracks where ``student_goal`` falls, the observation is the limit, not the label
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import logging
-import math
 import sys
 import time
 from pathlib import Path
@@ -76,35 +74,17 @@ class Student(nn.Module):
 def fit_student(x: np.ndarray, y: np.ndarray, val: np.ndarray, *, epochs: int, lr: float, batch: int,
                 seed: int, device: str = "cpu", hidden=(512, 256, 128), weight_decay: float = 0.0,
                 ) -> tuple[Student, dict]:  # fmt: skip
-    """MSE fit on the rows ``~val``, the ``val`` rows' MSE after every epoch, the best epoch kept (on ``device``;
-    the model is returned on the CPU)."""
+    """A :class:`Student` fitted on the rows ``~val`` by ``mpc_dagger.fit`` (MSE, early stopping on the ``val``
+    rows, on ``device``); returned on the CPU with its train / validation MSE at the best epoch."""
+    from mpc_dagger import fit
+
     torch.manual_seed(seed)
-    dev = torch.device(device)
-    xt, yt = torch.as_tensor(x[~val], device=dev), torch.as_tensor(y[~val], device=dev)
-    xv, yv = torch.as_tensor(x[val], device=dev), torch.as_tensor(y[val], device=dev)
-    model = Student(xt, hidden=tuple(hidden)).to(dev)
-    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay)
-    g = torch.Generator(device=dev).manual_seed(seed)
-    train_h, val_h, best, best_state = [], [], math.inf, None
-    for _ in range(epochs):
-        perm = torch.randperm(len(xt), generator=g, device=dev)
-        tot = 0.0
-        for s in range(0, len(xt), batch):
-            i = perm[s : s + batch]
-            loss = (model(xt[i]) - yt[i]).square().mean()
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            tot += float(loss.detach()) * len(i)
-        train_h.append(tot / len(xt))
-        with torch.no_grad():
-            val_h.append(float((model(xv) - yv).square().mean()) if len(xv) else math.nan)
-        if len(xv) and val_h[-1] < best:
-            best, best_state = val_h[-1], copy.deepcopy(model.state_dict())
-    if best_state is not None:
-        model.load_state_dict(best_state)
-    k = int(np.nanargmin(val_h)) if len(xv) else epochs - 1
-    return model.cpu().eval(), {"train_mse": train_h[k], "val_mse": val_h[k], "best_epoch": k + 1, "epochs": epochs}
+    model = Student(torch.as_tensor(x[~val], device=torch.device(device)), hidden=tuple(hidden))
+    res = fit(model, x[~val], y[~val], epochs=epochs, lr=lr, batch=batch, seed=seed, device=device,
+              val=(x[val], y[val]), predict=lambda m, o: m(o), weight_decay=weight_decay)  # fmt: skip
+    k = res["best_epoch"] - 1
+    return model.eval(), {"train_mse": res["train"][k], "val_mse": res["val"][k], "best_epoch": k + 1,
+                          "epochs": epochs}  # fmt: skip
 
 
 def student_policy(model: Student, lib, *, reference: bool):
@@ -130,7 +110,6 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--run", type=Path, required=True, help="an mpc_dagger.py --out that saved label frames")
     p.add_argument("--holdout", nargs="+", required=True)
     p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--envs", type=int, default=16, help="the run's --envs")
     p.add_argument("--val-envs", type=int, default=2, help="the run's --val-envs (the same trajectories held out)")
     p.add_argument("--epochs", type=int, default=60)
     p.add_argument("--lr", type=float, default=1e-3)
@@ -159,10 +138,11 @@ def main(argv=None) -> None:
 
     t0 = time.perf_counter()
     lib = P.load_library(args.motions)
-    obs, act, env, frames, rounds = load_run_with_frames(args.run, lib, args.holdout, envs=args.envs)
-    val = env >= args.envs - args.val_envs
+    obs, act, env, frames, rounds = load_run_with_frames(args.run, lib, args.holdout)
+    envs = int(env.max()) + 1  # the run's --envs
+    val = env >= envs - args.val_envs
     if not val.any() or val.all():
-        raise SystemExit(f"--val-envs {args.val_envs} of --envs {args.envs}: no train or no validation labels")
+        raise SystemExit(f"--val-envs {args.val_envs} of the run's {envs} envs: no train or no validation labels")
     ref = reference_features(lib, frames)
     fits, students = {}, {}
     for name, x in (("student_goal", obs), ("student_reference", np.concatenate([obs, ref], 1))):

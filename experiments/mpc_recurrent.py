@@ -31,15 +31,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 log = logging.getLogger("mpc_recurrent")
 
 
-def episodes(frames: np.ndarray, env: np.ndarray, round_sizes: list[int], envs: int) -> list[np.ndarray]:
-    """Row indices of each episode: rows of a round are (step, env) with env fastest; an env's episode ends
-    where its next label's frame is not the next frame (a restart) or at the round's end."""
+def episodes(frames: np.ndarray, env: np.ndarray, round_sizes: list[int]) -> list[np.ndarray]:
+    """Row indices of each episode: an env's rows of a round, in step order, cut where its next label's frame
+    is not the next frame (a restart); an episode also ends at the round's end."""
     out, start = [], 0
     for size in round_sizes:
-        steps = size // envs
-        rows = start + np.arange(steps)[:, None] * envs + np.arange(envs)[None]  # (steps, envs)
-        for e in range(envs):
-            r = rows[:, e]
+        in_round = env[start : start + size]
+        for e in np.unique(in_round):
+            r = start + np.nonzero(in_round == e)[0]
             cut = np.nonzero(frames[r[1:]] != frames[r[:-1]] + 1)[0] + 1
             out += [seg for seg in np.split(r, cut) if len(seg)]
         start += size
@@ -142,15 +141,16 @@ def main(argv=None) -> None:
 
     t0 = time.perf_counter()
     lib = P.load_library(args.motions)
-    obs, act, env, frames, rounds = load_run_with_frames(args.run, lib, args.holdout, envs=args.envs)
+    obs, act, env, frames, rounds = load_run_with_frames(args.run, lib, args.holdout)
+    envs = int(env.max()) + 1  # the run's --envs
     sizes = np.diff([0] + [r["labels"] for r in rounds]).tolist()
-    eps = episodes(frames, env, sizes, args.envs)
-    is_val = [bool(env[e[0]] >= args.envs - args.val_envs) for e in eps]
+    eps = episodes(frames, env, sizes)
+    is_val = [bool(env[e[0]] >= envs - args.val_envs) for e in eps]
     tr = [e for e, v in zip(eps, is_val, strict=True) if not v]
     va = [e for e, v in zip(eps, is_val, strict=True) if v]
     x, y = obs.astype(np.float32), act.astype(np.float32)
     rec, fit_rec = fit_recurrent(x, y, tr, va, epochs=args.epochs, lr=args.lr, batch=args.batch, seed=args.seed)
-    val = env >= args.envs - args.val_envs
+    val = env >= envs - args.val_envs
     mlp, fit_mlp = fit_student(x, y, val, epochs=args.epochs, lr=1e-3, batch=512, seed=args.seed)
     fits = {"student_goal": fit_mlp, "student_recurrent": fit_rec}
     for n, f in fits.items():
