@@ -175,6 +175,8 @@ def main(argv=None) -> None:
     p.add_argument("--no-warm-start", action="store_true", help="plans around zero, not the previous best plan")
     p.add_argument("--frame-noise", action="store_true", help="plan noise seeded by the reference frame (with "
                    "--no-warm-start: labels a deterministic function of state and frame)")  # fmt: skip
+    p.add_argument("--iterations", type=int, default=1, help="planning rounds per step (MpcCfg.iterations)")
+    p.add_argument("--w-v", type=float, default=0.0, help="root horizontal velocity weight (MpcCfg.w_v)")
     p.add_argument("--experts", type=int, default=1, help="label = the mean of this many independent experts "
                    "(their label noise / K, K times the cost)")  # fmt: skip
     p.add_argument("--eval-envs", type=int, default=32, help="envs per clip kind of the table; 0: no table")
@@ -364,7 +366,8 @@ def make_mpc(lib, num_envs: int, env_cfg, args, *, seed: int):
     def one(s):
         cfg = M.MpcCfg(samples=args.samples, horizon=args.horizon, temperature=args.temperature, seed=s,
                        warm_start=not getattr(args, "no_warm_start", False),
-                       frame_noise=getattr(args, "frame_noise", False))  # fmt: skip
+                       frame_noise=getattr(args, "frame_noise", False), iterations=getattr(args, "iterations", 1),
+                       w_v=getattr(args, "w_v", 0.0))  # fmt: skip
         return M.BatchedMpc(lib, num_envs, env_cfg, cfg, backend=args.backend, device=args.device)
 
     k = getattr(args, "experts", 1)

@@ -31,6 +31,8 @@ def main(argv=None) -> None:
     p.add_argument("--temperature", type=float, default=0.1)
     p.add_argument("--no-warm-start", action="store_true", help="plans around zero, not the previous best plan")
     p.add_argument("--frame-noise", action="store_true", help="plan noise seeded by the reference frame")
+    p.add_argument("--iterations", type=int, default=1, help="planning rounds per step")
+    p.add_argument("--w-v", type=float, default=0.0, help="root horizontal velocity weight")
     p.add_argument("--envs", type=int, default=8, help="envs per clip kind")
     p.add_argument("--horizon-s", type=float, default=4.0)
     p.add_argument("--seed", type=int, default=0, help="as mpc_dagger.py's --seed (experts seed + 99, starts + 1000)")
@@ -52,7 +54,8 @@ def main(argv=None) -> None:
         raise SystemExit(f"--clips: unknown clips {unknown}")
     ns = argparse.Namespace(samples=args.samples, horizon=args.horizon, temperature=args.temperature,
                             backend="mujoco", device="cpu", seed=args.seed, experts=args.experts,
-                            no_warm_start=args.no_warm_start, frame_noise=args.frame_noise)  # fmt: skip
+                            no_warm_start=args.no_warm_start, frame_noise=args.frame_noise,
+                            iterations=args.iterations, w_v=args.w_v)  # fmt: skip
     cfg = CL.ClosedLoopCfg(num_envs=args.envs, horizon_s=args.horizon_s, seed=args.seed + 1000)
     rows = mpc_rows(lib, list(args.clips), cfg, EnvCfg(), ns)
     report = {

@@ -48,9 +48,11 @@ def test_demo_runs_the_pipeline(tmp_path, capsys):
             "2",
             "--eval-horizon-s",
             "1.0",
-            # the pretraining driver's DAgger rounds are covered by test_pretrain's CLI test; here the stages
+            # the pretraining driver's DAgger rounds and relinearisation are covered by test_pretrain; here the stages
             "--pretrain-epochs",
             "12",
+            "--pretrain-relinearise-rounds",
+            "0",
             "--dagger-rounds",
             "0",
         ]

@@ -161,3 +161,26 @@ def test_frame_noise_without_warm_start_is_a_function_of_state_and_frame(cmu_lib
     warm_fresh, warm_busy = mk(frame_noise=True), mk(frame_noise=True)
     warm_busy(g + 3, *cmu_lib.qpos_qvel(g + 3))
     assert np.abs(warm_fresh(g, qpos, qvel) - warm_busy(g, qpos, qvel)).max() > 1e-6
+
+
+def test_planning_rounds_refine_the_plan(cmu_lib):
+    """MpcCfg.iterations: round 2 samples around round 1's cheapest plan (which it keeps as a sample), so with
+    argmin its cheapest cost is never above round 1's, and with frame noise round 1 is the one-round expert's
+    own plan; the root velocity term adds cost; bad values are refused."""
+    g = np.array([_walk(cmu_lib) + 5, _walk(cmu_lib) + 20])
+    qpos, qvel = cmu_lib.qpos_qvel(g)
+    qpos[:, 7:] += 0.05  # off the reference: plans differ in cost
+    mk = lambda **kw: M.BatchedMpc(cmu_lib, 2, cfg=M.MpcCfg(samples=6, horizon=3, knot=1, frame_noise=True,  # noqa: E731
+                                                            warm_start=False, **kw))  # fmt: skip
+    one, two = mk(), mk(iterations=2)
+    one(g, qpos, qvel)
+    two(g, qpos, qvel)
+    best1, best2 = one.last_cost.min(1).values, two.last_cost.min(1).values
+    assert (best2 <= best1 + 1e-9).all()
+    assert torch.allclose(two.last_cost[:, 0], best1, rtol=1e-9, atol=1e-12)  # round 2 keeps round 1's plan
+    with_v = mk(w_v=5.0)
+    with_v(g, qpos, qvel)
+    assert (with_v.last_cost > one.last_cost - 1e-12).all() and (with_v.last_cost - one.last_cost).max() > 1e-6
+    for bad in (dict(iterations=0), dict(w_v=-1.0)):
+        with pytest.raises(ValueError, match="iterations|w_v"):
+            M.MpcCfg(**bad).validate()

@@ -51,6 +51,7 @@ def demo(
     train_iterations: int = 30,
     eval_horizon_s: float = 4.0,
     pretrain_epochs: int = 60,
+    pretrain_relinearise_rounds: int = 2,
     dagger_rounds: int = 1,
     video: bool = True,
 ) -> None:
@@ -66,6 +67,8 @@ def demo(
         train_iterations: PPO iterations per run.
         eval_horizon_s: Evaluation episode length [s].
         pretrain_epochs: Epochs of eq. 1 pretraining over the reference pairs.
+        pretrain_relinearise_rounds: Times the pairs are relinearised at the actor's targets (MuJoCo's next
+            state and Jacobian there), each followed by more epochs (0: the linearisation at the reference's).
         dagger_rounds: Corrective-DAgger rounds after the reference pairs (0: none).
         video: Render the MP4 (needs an offscreen GL backend).
     """
@@ -76,6 +79,7 @@ def demo(
         train_iterations=train_iterations,
         eval_horizon_s=eval_horizon_s,
         pretrain_epochs=pretrain_epochs,
+        pretrain_relinearise_rounds=pretrain_relinearise_rounds,
         dagger_rounds=dagger_rounds,
         video=video,
     )

@@ -56,6 +56,8 @@ class DemoCfg:
     train_iterations: int = 30
     """PPO iterations per run."""
     pretrain_epochs: int = 60
+    pretrain_relinearise_rounds: int = 2
+    """``PretrainCfg.relinearise_rounds``."""
     dagger_rounds: int = 1
     dagger_envs: int = 16
     eval_envs: int = 9
@@ -74,8 +76,9 @@ def run(*, device: str | None, out: Path, seed: int = 0, cfg: DemoCfg | None = N
     for name in ("num_envs", "train_iterations", "eval_envs", "pretrain_epochs", "dagger_envs"):
         if getattr(cfg, name) <= 0:
             raise ValueError(f"demo: {name} must be > 0, got {getattr(cfg, name)}")
-    if cfg.dagger_rounds < 0:
-        raise ValueError(f"demo: dagger_rounds must be >= 0, got {cfg.dagger_rounds}")
+    for name in ("dagger_rounds", "pretrain_relinearise_rounds"):
+        if getattr(cfg, name) < 0:
+            raise ValueError(f"demo: {name} must be >= 0, got {getattr(cfg, name)}")
     if not cfg.eval_horizon_s > 0:
         raise ValueError(f"demo: eval_horizon_s must be > 0 s, got {cfg.eval_horizon_s}")
     device = resolve_device(device)
@@ -211,7 +214,7 @@ def _pretrain(lib_path: Path, out: Path, cfg: DemoCfg, *, device: str, seed: int
     from warploco.imitation import dagger as _dagger
     from warploco.imitation import pretrain as _pre
 
-    pcfg = _pre.PretrainCfg(epochs=cfg.pretrain_epochs, seed=seed)
+    pcfg = _pre.PretrainCfg(epochs=cfg.pretrain_epochs, relinearise_rounds=cfg.pretrain_relinearise_rounds, seed=seed)
     dcfg = _dagger.DaggerCfg(rounds=cfg.dagger_rounds, num_envs=cfg.dagger_envs, epochs=5, horizon_s=1.0, seed=seed)
     import logging
 

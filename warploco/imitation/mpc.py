@@ -50,19 +50,26 @@ class MpcCfg:
     seed: int = 0
     warm_start: bool = True
     """Centre the offsets on the env's previous best plan, shifted by one step (False: on zero, every call)."""
+    iterations: int = 1
+    """Planning rounds per step: each round samples around the previous round's chosen plan (round 1: the warm
+    start, or zero). With ``warm_start=False`` this is the memoryless expert's substitute for the plan it
+    would otherwise refine over successive steps."""
+    w_v: float = 0.0
+    """Weight of the root's horizontal velocity error against the reference's [(m/s)^2]."""
     frame_noise: bool = False
     """Draw each env's plan noise from a generator seeded by ``(seed, the env's reference frame)`` instead of one
     running generator. With ``warm_start=False`` the expert is then a deterministic function of the state and
     the frame: its label has no noise a student cannot see."""
 
     def validate(self) -> None:
-        for name in ("samples", "horizon", "knot"):
+        for name in ("samples", "horizon", "knot", "iterations"):
             if getattr(self, name) < 1:
                 raise ValueError(f"MpcCfg.{name} must be >= 1, got {getattr(self, name)}")
         if self.samples < 2:
             raise ValueError(f"MpcCfg.samples must be >= 2 (the previous plan and u_ff), got {self.samples}")
-        if not (self.sigma >= 0 and self.temperature >= 0):
-            raise ValueError(f"MpcCfg: sigma and temperature must be >= 0, got {self.sigma}, {self.temperature}")
+        if not (self.sigma >= 0 and self.temperature >= 0 and self.w_v >= 0):
+            raise ValueError(f"MpcCfg: sigma, temperature and w_v must be >= 0, got {self.sigma}, {self.temperature}, "
+                             f"{self.w_v}")  # fmt: skip
 
 
 class MujocoRollouts:
@@ -149,6 +156,7 @@ class BatchedMpc:
         u_ff, _ = dyn.inverse_targets(qpos, qvel, qvel[np.minimum(frames + 1, last)])
         t = lambda x, d=dt: torch.as_tensor(np.asarray(x), dtype=d, device=dev)  # noqa: E731
         self.last, self.qpos_ref, self.u_ff = t(last, torch.int64), t(qpos), t(u_ff)
+        self.vxy_ref = t(qvel[:, :2])
         self.up_ref = _up(self.qpos_ref[:, 3:7])
         self.num_envs = num_envs
         self.gen = torch.Generator(device=dev).manual_seed(cfg.seed)
@@ -170,33 +178,26 @@ class BatchedMpc:
     def _clip_targets(self, target: torch.Tensor) -> torch.Tensor:
         return self.q0 + self.scale * torch.clamp((target - self.q0) / self.scale, -self.clip, self.clip)
 
-    @torch.no_grad()
-    def __call__(self, frames, qpos, qvel) -> np.ndarray:
-        """PD targets (E, 19) for envs in states ``qpos`` (E, 26), ``qvel`` (E, 25) at global ``frames`` (E,)."""
+    def _noise(self, f: torch.Tensor, it: int) -> torch.Tensor:
+        """Offset noise (E, samples, knots, 19) of planning round ``it``."""
         c, dev, dt = self.cfg, self.sim.device, self.sim.dtype
-        f = torch.as_tensor(np.asarray(frames), dtype=torch.int64, device=dev)
-        e, n, h = len(f), c.samples, c.horizon
-        if e != self.num_envs:
-            raise ValueError(f"BatchedMpc: {e} states for {self.num_envs} envs")
-        idx = torch.minimum(f[:, None] + torch.arange(h, device=dev)[None], self.last[f][:, None])  # (E, H)
-        nk = -(-h // c.knot)
-        if c.frame_noise:
-            g, shape = torch.Generator(device=dev), (n, nk, robot.NUM_JOINTS)
-            noise = c.sigma * torch.stack([
-                torch.randn(shape, generator=g.manual_seed(c.seed * 1_000_003 + int(fi)), device=dev, dtype=dt)
-                for fi in f.tolist()
-            ])  # fmt: skip
-        else:
-            noise = c.sigma * torch.randn(e, n, nk, robot.NUM_JOINTS, generator=self.gen, device=dev, dtype=dt)
-        if not c.warm_start:
-            self.best.zero_()
-        off = self.best[:, None] + noise.repeat_interleave(c.knot, dim=2)[:, :, :h]  # (E, N, H, 19)
-        off[:, 0] = self.best
-        off[:, 1] = 0.0
-        x = torch.as_tensor(np.asarray(qpos), dtype=dt, device=dev).repeat_interleave(n, 0)
-        v = torch.as_tensor(np.asarray(qvel), dtype=dt, device=dev).repeat_interleave(n, 0)
+        shape = (c.samples, -(-c.horizon // c.knot), robot.NUM_JOINTS)
+        if not c.frame_noise:
+            return c.sigma * torch.randn(len(f), *shape, generator=self.gen, device=dev, dtype=dt)
+        g = torch.Generator(device=dev)
+        return c.sigma * torch.stack([
+            torch.randn(shape, generator=g.manual_seed(c.seed * 1_000_003 + int(fi) + 7_919_017 * it), device=dev,
+                        dtype=dt)
+            for fi in f.tolist()
+        ])  # fmt: skip
+
+    def _plan_costs(self, idx: torch.Tensor, x0: torch.Tensor, v0: torch.Tensor, off: torch.Tensor) -> torch.Tensor:
+        """Costs (E, samples) of the offset plans ``off`` (E, samples, H, 19) from states ``x0``, ``v0``."""
+        c, dev, dt = self.cfg, self.sim.device, self.sim.dtype
+        e, n = off.shape[:2]
+        x, v = x0.repeat_interleave(n, 0), v0.repeat_interleave(n, 0)
         cost = torch.zeros(e * n, dtype=dt, device=dev)
-        for j in range(h):
+        for j in range(c.horizon):
             tg = self._clip_targets(self.u_ff[idx[:, j]][:, None] + off[:, :, j]).reshape(e * n, -1)
             x, v = self.sim.step(x, v, tg)
             r = torch.minimum(idx[:, j] + 1, self.last[idx[:, j]]).repeat_interleave(n)
@@ -208,14 +209,37 @@ class BatchedMpc:
             cost += (c.w_q * (x[:, 7:] - self.qpos_ref[r, 7:]).square().mean(1)
                      + c.w_up * (up - self.up_ref[r]).square().sum(1)
                      + c.w_z * (x[:, 2] - self.qpos_ref[r, 2]).square() + c.w_fall * fallen)  # fmt: skip
-        cost = cost.reshape(e, n)
-        if c.temperature > 0:
-            rel = cost - cost.min(1, keepdim=True).values
-            spread = rel.std(1, keepdim=True).clamp_min(1e-9)
-            w = torch.softmax(-rel / (c.temperature * spread), dim=1)
-            chosen = torch.einsum("en,enhj->ehj", w, off)
-        else:
-            chosen = off[torch.arange(e, device=dev), cost.argmin(1)]  # (E, H, 19)
+            if c.w_v > 0:
+                cost += c.w_v * (v[:, :2] - self.vxy_ref[r]).square().sum(1)
+        return cost.reshape(e, n)
+
+    @torch.no_grad()
+    def __call__(self, frames, qpos, qvel) -> np.ndarray:
+        """PD targets (E, 19) for envs in states ``qpos`` (E, 26), ``qvel`` (E, 25) at global ``frames`` (E,)."""
+        c, dev, dt = self.cfg, self.sim.device, self.sim.dtype
+        f = torch.as_tensor(np.asarray(frames), dtype=torch.int64, device=dev)
+        e, n, h = len(f), c.samples, c.horizon
+        if e != self.num_envs:
+            raise ValueError(f"BatchedMpc: {e} states for {self.num_envs} envs")
+        idx = torch.minimum(f[:, None] + torch.arange(h, device=dev)[None], self.last[f][:, None])  # (E, H)
+        if not c.warm_start:
+            self.best.zero_()
+        centre = self.best
+        x0 = torch.as_tensor(np.asarray(qpos), dtype=dt, device=dev)
+        v0 = torch.as_tensor(np.asarray(qvel), dtype=dt, device=dev)
+        for it in range(c.iterations):
+            off = centre[:, None] + self._noise(f, it).repeat_interleave(c.knot, dim=2)[:, :, :h]  # (E, N, H, 19)
+            off[:, 0] = centre
+            off[:, 1] = 0.0
+            cost = self._plan_costs(idx, x0, v0, off)
+            if c.temperature > 0:
+                rel = cost - cost.min(1, keepdim=True).values
+                spread = rel.std(1, keepdim=True).clamp_min(1e-9)
+                w = torch.softmax(-rel / (c.temperature * spread), dim=1)
+                centre = torch.einsum("en,enhj->ehj", w, off)
+            else:
+                centre = off[torch.arange(e, device=dev), cost.argmin(1)]  # (E, H, 19)
+        chosen = centre
         self.best = torch.cat([chosen[:, 1:], chosen[:, -1:]], 1)
         self.last_cost = cost
         return self._clip_targets(self.u_ff[idx[:, 0]] + chosen[:, 0]).double().cpu().numpy()
