@@ -218,7 +218,7 @@ class BatchedMpc:
         """PD targets (E, 19) for envs in states ``qpos`` (E, 26), ``qvel`` (E, 25) at global ``frames`` (E,)."""
         c, dev, dt = self.cfg, self.sim.device, self.sim.dtype
         f = torch.as_tensor(np.asarray(frames), dtype=torch.int64, device=dev)
-        e, n, h = len(f), c.samples, c.horizon
+        e, h = len(f), c.horizon
         if e != self.num_envs:
             raise ValueError(f"BatchedMpc: {e} states for {self.num_envs} envs")
         idx = torch.minimum(f[:, None] + torch.arange(h, device=dev)[None], self.last[f][:, None])  # (E, H)
