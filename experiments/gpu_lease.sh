@@ -90,7 +90,9 @@ case $job in
     pack "$o" pretrain
     ;;
   mpc_dagger)  # issue 17: the sampling-MPC expert on MuJoCo Warp (1024 envs x 64 plans), DAgger rounds until the
-    # timeout (labels and actor saved after every round; a second call on the same machine resumes them)
+    # timeout (labels and actor saved after every round; a second call on the same machine resumes them).
+    # MPC_ARGS: more expert options, e.g. MPC_ARGS="--no-warm-start --frame-noise --iterations 4" (a memoryless
+    # expert whose label is a function of state and frame)
     o=/tmp/o_mpc
     mkdir -p "$o"
     lib
@@ -101,7 +103,7 @@ case $job in
     timeout "${2:-420}" python experiments/mpc_dagger.py --motions /tmp/lib/default.npz --init "$o/actor0.pt" \
       --holdout $hold --out "$o" "${resume[@]}" --backend warp --device cuda:0 --envs 1024 --steps 40 --rounds 8 \
       --epochs 30 --val-envs 64 --beta 0.5 --beta-decay 0.7 --temperature 0.1 --eval-envs 0 --expert-eval-envs 0 \
-      2>&1 | tee -a "$o/log.txt"
+      ${MPC_ARGS:-} 2>&1 | tee -a "$o/log.txt"
     mkdir -p /tmp/o_mpc_pack && cp "$o"/*.pt "$o"/*.json "$o/log.txt" /tmp/o_mpc_pack/  # not the labels (tens of MB)
     pack /tmp/o_mpc_pack mpc_dagger
     ;;

@@ -221,6 +221,8 @@ def main(argv=None) -> None:
         frame_all = [load_frames(args.resume, len(obs0))]
         actor, _ = load_actor(args.resume / "actor_mpc_dagger.pt")
         log.info("resumed %s: %d rounds, %d labels", args.resume, len(rounds), len(obs0))
+        if args.rounds > 0:
+            check_expert(args.resume, rounds, expert_spec(args))
     policy_cfg = policy_cfg_of(ckpt)
     meta = {"script": "experiments/mpc_dagger.py", "args": {k: str(v) for k, v in vars(args).items()},
             "rounds": rounds, "init": str(args.init)}  # fmt: skip
@@ -247,7 +249,8 @@ def main(argv=None) -> None:
         rounds.append({"round": k, "beta": beta, "labels": len(obs), "falls": res["falls"],
                        "episodes": res["episodes"], "mean_episode_s": res["mean_episode_s"],
                        "fit_first": hist[0], "fit_last": hist[-1], "val_best": min(fr["val"], default=None),
-                       "best_epoch": fr["best_epoch"], "wall_s": time.perf_counter() - t0})  # fmt: skip
+                       "best_epoch": fr["best_epoch"], "wall_s": time.perf_counter() - t0,
+                       "expert": expert_spec(args)})  # fmt: skip
         rd = rounds[-1]
         vb = "-" if rd["val_best"] is None else f"{rd['val_best']:.4f}"
         log.info("round %d (beta %.2f): %d labels, %d falls in %d episodes, fit %.4f -> %.4f, val %s (epoch %d), "
@@ -357,6 +360,24 @@ def load_run_with_frames(run: Path, lib, holdout, *, envs: int | None = None):
         raise SystemExit(f"{run / 'labels.npz'}: no field 'frames' (written before mpc_dagger.py saved them: "
                          "rerun it)")  # fmt: skip
     return obs, act, env, frames, rounds
+
+
+def expert_spec(args) -> dict:
+    """The expert options that shape a label (recorded with each round, compared on ``--resume``)."""
+    return {"samples": args.samples, "horizon": args.horizon, "temperature": args.temperature,
+            "experts": getattr(args, "experts", 1), "warm_start": not getattr(args, "no_warm_start", False),
+            "frame_noise": getattr(args, "frame_noise", False), "iterations": getattr(args, "iterations", 1),
+            "w_v": getattr(args, "w_v", 0.0)}  # fmt: skip
+
+
+def check_expert(run: Path, rounds: list[dict], spec: dict) -> None:
+    """``SystemExit`` naming ``rounds.json``'s field ``expert`` when more labels would come from another expert
+    than the run's (rounds written before the field was saved are not checked)."""
+    saved = rounds[-1].get("expert") if rounds else None
+    if saved is not None and saved != spec:
+        diff = {k: (saved.get(k), spec.get(k)) for k in sorted(set(saved) | set(spec)) if saved.get(k) != spec.get(k)}
+        raise SystemExit(f"{run / 'rounds.json'}: field 'expert': the run's labels come from another expert "
+                         f"(saved vs now: {diff}); give the same expert options or a new --out")  # fmt: skip
 
 
 def make_mpc(lib, num_envs: int, env_cfg, args, *, seed: int):

@@ -184,3 +184,22 @@ def test_planning_rounds_refine_the_plan(cmu_lib):
     for bad in (dict(iterations=0), dict(w_v=-1.0)):
         with pytest.raises(ValueError, match="iterations|w_v"):
             M.MpcCfg(**bad).validate()
+
+
+def test_mpc_dagger_resume_refuses_another_expert(tmp_path):
+    """More rounds on a run's labels must come from the run's expert: a changed option is named."""
+    import argparse
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+    import mpc_dagger as MD
+
+    ns = argparse.Namespace(samples=64, horizon=20, temperature=0.1, experts=1, no_warm_start=False,
+                            frame_noise=False, iterations=1, w_v=0.0)  # fmt: skip
+    rounds = [{"round": 0, "labels": 6, "expert": MD.expert_spec(ns)}]
+    MD.check_expert(tmp_path, rounds, MD.expert_spec(ns))  # the same expert
+    MD.check_expert(tmp_path, [{"round": 0, "labels": 6}], MD.expert_spec(ns))  # rounds of before the field
+    ns.iterations = 4
+    with pytest.raises(SystemExit, match=r"field 'expert'.*iterations.*\(1, 4\)"):
+        MD.check_expert(tmp_path, rounds, MD.expert_spec(ns))
