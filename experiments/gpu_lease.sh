@@ -13,6 +13,7 @@
 #   bash experiments/gpu_lease.sh mpc_dagger [LIMIT_S]        experiments/mpc_dagger.py (MPC on MuJoCo Warp) -> $OUT/mpc_dagger.tgz
 #                                                             (resumes the labels of an earlier call on this machine)
 #   bash experiments/gpu_lease.sh mpc_eval [ENVS]             its actor's closed-loop table, both engines -> $OUT/mpc_eval.tgz
+#   bash experiments/gpu_lease.sh mpc_expert [ENVS]          the expert's own held-out rows (MPC_ARGS) -> $OUT/mpc_expert.tgz
 #   bash experiments/gpu_lease.sh mpc_priv                    goal-only vs reference-observing students on its labels
 #                                                             (experiments/mpc_privileged.py) -> $OUT/mpc_priv.tgz
 #
@@ -119,6 +120,16 @@ case $job in
     mkdir -p /tmp/o_mpc_evpack && cp /tmp/o_mpc_eval/mpc_dagger.json /tmp/o_mpc_evpack/warp.json
     cp /tmp/o_mpc_eval_mj/mpc_dagger.json /tmp/o_mpc_evpack/mujoco.json; cp /tmp/o_mpc_eval*_log.txt /tmp/o_mpc_evpack/
     pack /tmp/o_mpc_evpack mpc_eval
+    ;;
+  mpc_expert)  # issue 17: the expert's own rows on the held-out clips (rollouts on MuJoCo Warp, closed loop in C
+    # MuJoCo), 64 envs per kind; MPC_ARGS as for mpc_dagger (default: 4 planning rounds, warm start)
+    o=/tmp/o_mpc_expert
+    mkdir -p "$o"
+    lib
+    timeout 540 python experiments/mpc_expert_row.py --motions /tmp/lib/default.npz --clips cmu_02_01_walk \
+      Synthetic/walk_turn_right_poses Synthetic/sidestep_right_poses --envs "${2:-64}" --backend warp --device cuda:0 \
+      ${MPC_ARGS:---iterations 4} --out "$o/expert_row.json" 2>&1 | tee "$o/log.txt"
+    pack "$o" mpc_expert
     ;;
   mpc_priv)  # issue 17: does the observation limit the distilled actor? (the mpc_dagger job's labels, same machine)
     hold="cmu_02_01_walk Synthetic/walk_turn_right_poses Synthetic/sidestep_right_poses"

@@ -34,6 +34,9 @@ def main(argv=None) -> None:
     p.add_argument("--iterations", type=int, default=1, help="planning rounds per step")
     p.add_argument("--w-v", type=float, default=0.0, help="root horizontal velocity weight")
     p.add_argument("--envs", type=int, default=8, help="envs per clip kind")
+    p.add_argument("--backend", choices=["mujoco", "warp"], default="mujoco", help="the expert's rollouts (the "
+                   "closed loop is C MuJoCo either way)")
+    p.add_argument("--device", default="cpu", help="Warp device of --backend warp (cuda:0 on a GPU)")
     p.add_argument("--horizon-s", type=float, default=4.0)
     p.add_argument("--seed", type=int, default=0, help="as mpc_dagger.py's --seed (experts seed + 99, starts + 1000)")
     args = p.parse_args(argv)
@@ -53,7 +56,7 @@ def main(argv=None) -> None:
     if unknown:
         raise SystemExit(f"--clips: unknown clips {unknown}")
     ns = argparse.Namespace(samples=args.samples, horizon=args.horizon, temperature=args.temperature,
-                            backend="mujoco", device="cpu", seed=args.seed, experts=args.experts,
+                            backend=args.backend, device=args.device, seed=args.seed, experts=args.experts,
                             no_warm_start=args.no_warm_start, frame_noise=args.frame_noise,
                             iterations=args.iterations, w_v=args.w_v)  # fmt: skip
     cfg = CL.ClosedLoopCfg(num_envs=args.envs, horizon_s=args.horizon_s, seed=args.seed + 1000)
