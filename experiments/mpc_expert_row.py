@@ -34,8 +34,12 @@ def main(argv=None) -> None:
     p.add_argument("--iterations", type=int, default=1, help="planning rounds per step")
     p.add_argument("--w-v", type=float, default=0.0, help="root horizontal velocity weight")
     p.add_argument("--envs", type=int, default=8, help="envs per clip kind")
-    p.add_argument("--backend", choices=["mujoco", "warp"], default="mujoco", help="the expert's rollouts (the "
-                   "closed loop is C MuJoCo either way)")
+    p.add_argument(
+        "--backend",
+        choices=["mujoco", "warp"],
+        default="mujoco",
+        help="the expert's rollouts (the closed loop is C MuJoCo either way)",
+    )
     p.add_argument("--device", default="cpu", help="Warp device of --backend warp (cuda:0 on a GPU)")
     p.add_argument("--horizon-s", type=float, default=4.0)
     p.add_argument("--seed", type=int, default=0, help="as mpc_dagger.py's --seed (experts seed + 99, starts + 1000)")
