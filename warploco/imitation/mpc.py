@@ -7,9 +7,12 @@ out of contact, and one policy step (20 ms) is too short to see a fall coming. :
 ``u_ff(t + j) + o_j`` (``u_ff``: the reference's inverse-dynamics targets; ``o`` piecewise constant over
 ``knot`` steps, Gaussian ``sigma`` around the env's previous best plan shifted by one step; one plan is that
 previous best, one is ``u_ff`` itself), rolls them all out through the env's model, and returns the first
-target of the cheapest plan (``temperature`` > 0: MPPI's cost-weighted mean). Cost per step::
+target of the cheapest plan (``temperature`` > 0: MPPI's cost-weighted mean). With ``iterations`` R > 1,
+each step runs R such rounds, each sampling around the plan the previous round chose (4 rounds keep every env
+up for the whole held-out CMU walk where 1 round keeps half). Cost per step::
 
     w_q mean_j (q_j - q_ref_j)^2 + w_up |up - up_ref|^2 + w_z (z - z_ref)^2 + w_fall [fallen]
+      (+ w_v |v_xy - v_xy_ref|^2)
 
 Rollouts run on one of two backends with the same model (the env's, PD as position actuators with the
 torque clamp, :class:`~warploco.imitation.diffsim.PdDynamics`): ``"mujoco"`` (C MuJoCo,
@@ -166,7 +169,7 @@ class BatchedMpc:
         self.q0 = t(robot.H1.default_joint_pos)
         self.scale, self.clip = env_cfg.control.action_scale, env_cfg.control.action_clip
         self.last_cost: torch.Tensor | None = None
-        """Costs of the last call's plans, (E, samples)."""
+        """Costs of the last call's plans (its last planning round), (E, samples)."""
 
     def reset(self, envs=None) -> None:
         """Forget the previous plans of ``envs`` (all by default): after a restart."""
