@@ -395,9 +395,10 @@ def make_mpc(lib, num_envs: int, env_cfg, args, *, seed: int):
     return one(seed) if k == 1 else M.MpcEnsemble([one(seed + 7919 * i) for i in range(k)])
 
 
-def mpc_rows(lib, names, cfg, env_cfg, args) -> list[dict]:
+def mpc_rows(lib, names, cfg, env_cfg, args, *, baselines: bool = False) -> list[dict]:
     """The MPC expert as a row of the C MuJoCo table (``closed_loop.measure``'s starts, horizon and held
-    errors; its parameter-free rows are dropped here, the main table has them)."""
+    errors); with ``baselines`` also the table's parameter-free rows of the same starts (else dropped: the main
+    table has them)."""
     from warploco import robot
     from warploco.imitation import closed_loop as CL
 
@@ -413,7 +414,7 @@ def mpc_rows(lib, names, cfg, env_cfg, args) -> list[dict]:
         return policy
 
     rows = CL.measure(lib, {}, cfg, clips=names, engine="mujoco", env_cfg=env_cfg, experts={"mpc_expert": make})
-    return [r for r in rows if r["policy"] == "mpc_expert"]
+    return rows if baselines else [r for r in rows if r["policy"] == "mpc_expert"]
 
 
 if __name__ == "__main__":

@@ -4,7 +4,8 @@ A student fitted by MSE learns the *mean* label of a state. When the expert is r
 warm start), that mean is a different controller from the expert. This script measures it: the row of
 ``mpc_dagger.mpc_rows`` (``closed_loop.measure``'s starts, start noise and held errors, C MuJoCo) for
 ``--experts 1`` (the expert) and ``--experts K`` (the mean target of K independent experts, ``MpcEnsemble``:
-what an MSE fit converges to with unlimited labels of those states).
+what an MSE fit converges to with unlimited labels of those states), with the parameter-free rows of the same
+starts (zero action, replay, extrapolate) beside it.
 
     python experiments/mpc_expert_row.py --motions lib.npz --clips cmu_02_01_walk --experts 4 --out row.json
 """
@@ -64,16 +65,16 @@ def main(argv=None) -> None:
                             no_warm_start=args.no_warm_start, frame_noise=args.frame_noise,
                             iterations=args.iterations, w_v=args.w_v)  # fmt: skip
     cfg = CL.ClosedLoopCfg(num_envs=args.envs, horizon_s=args.horizon_s, seed=args.seed + 1000)
-    rows = mpc_rows(lib, list(args.clips), cfg, EnvCfg(), ns)
+    rows = mpc_rows(lib, list(args.clips), cfg, EnvCfg(), ns, baselines=True)  # + zero_action, replay, extrapolate
     report = {
         "rows": rows,
         "wall_s": time.perf_counter() - t0,
         "meta": {"script": "experiments/mpc_expert_row.py", "args": {k: str(v) for k, v in vars(args).items()}},
     }
     write_text_atomic(args.out, json.dumps(report, indent=1, default=float))
-    print(f"{'kind':<10} {'experts':>7} {'survival mean / median [s]':>27} {'finished':>9} {'joint err':>10}")
+    print(f"{'kind':<10} {'policy':<12} {'survival mean / median [s]':>27} {'finished':>9} {'joint err':>10}")
     for r in rows:
-        print(f"{r['kind']:<10} {args.experts:>7} {r['survival_mean_s']:>15.2f} / {r['survival_median_s']:<9.2f} "
+        print(f"{r['kind']:<10} {r['policy']:<12} {r['survival_mean_s']:>15.2f} / {r['survival_median_s']:<9.2f} "
               f"{r['finished_frac']:>9.2f} {r['joint_err']:>10.3f}")  # fmt: skip
 
 
