@@ -363,7 +363,8 @@ def load_run_with_frames(run: Path, lib, holdout, *, envs: int | None = None):
 
 
 def expert_spec(args) -> dict:
-    """The expert options that shape a label (recorded with each round, compared on ``--resume``)."""
+    """The expert options that shape a label: ``MpcCfg``'s fields and ``experts`` (what :func:`make_mpc` builds;
+    recorded with each round, compared on ``--resume``)."""
     return {"samples": args.samples, "horizon": args.horizon, "temperature": args.temperature,
             "experts": getattr(args, "experts", 1), "warm_start": not getattr(args, "no_warm_start", False),
             "frame_noise": getattr(args, "frame_noise", False), "iterations": getattr(args, "iterations", 1),
@@ -384,14 +385,13 @@ def make_mpc(lib, num_envs: int, env_cfg, args, *, seed: int):
     """The expert: one :class:`BatchedMpc`, or with ``--experts K`` > 1 the mean of K independent ones."""
     from warploco.imitation import mpc as M
 
+    spec = expert_spec(args)
+    k = spec.pop("experts")
+
     def one(s):
-        cfg = M.MpcCfg(samples=args.samples, horizon=args.horizon, temperature=args.temperature, seed=s,
-                       warm_start=not getattr(args, "no_warm_start", False),
-                       frame_noise=getattr(args, "frame_noise", False), iterations=getattr(args, "iterations", 1),
-                       w_v=getattr(args, "w_v", 0.0))  # fmt: skip
+        cfg = M.MpcCfg(**spec, seed=s)
         return M.BatchedMpc(lib, num_envs, env_cfg, cfg, backend=args.backend, device=args.device)
 
-    k = getattr(args, "experts", 1)
     return one(seed) if k == 1 else M.MpcEnsemble([one(seed + 7919 * i) for i in range(k)])
 
 

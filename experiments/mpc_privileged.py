@@ -104,6 +104,23 @@ def student_policy(model: Student, lib, *, reference: bool):
     return make
 
 
+def load_split(args):
+    """``(lib, obs, act, env, frames, rounds, val)`` of ``add_run_arguments``' run: its library, labels (with
+    their frames) and the rows of its last ``--val-envs`` envs (``val``, the trajectories held out of a fit);
+    ``SystemExit`` when that leaves no train or no validation rows."""
+    from mpc_dagger import load_run_with_frames
+
+    from warploco.imitation import pretrain as P
+
+    lib = P.load_library(args.motions)
+    obs, act, env, frames, rounds = load_run_with_frames(args.run, lib, args.holdout)
+    envs = int(env.max()) + 1  # the run's --envs
+    val = env >= envs - args.val_envs
+    if not val.any() or val.all():
+        raise SystemExit(f"--val-envs {args.val_envs} of the run's {envs} envs: no train or no validation labels")
+    return lib, obs, act, env, frames, rounds, val
+
+
 def add_run_arguments(p: argparse.ArgumentParser) -> None:
     """The arguments of a student fit on an ``mpc_dagger.py`` run (this script's and ``mpc_recurrent.py``'s)."""
     p.add_argument("--motions", type=Path, required=True)
@@ -128,21 +145,13 @@ def main(argv=None) -> None:
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s", datefmt="%H:%M:%S")
 
-    from mpc_dagger import load_run_with_frames
-
     from warploco.actor import load_actor
     from warploco.atomic import write_text_atomic
     from warploco.config import EnvCfg
     from warploco.imitation import closed_loop as CL
-    from warploco.imitation import pretrain as P
 
     t0 = time.perf_counter()
-    lib = P.load_library(args.motions)
-    obs, act, env, frames, rounds = load_run_with_frames(args.run, lib, args.holdout)
-    envs = int(env.max()) + 1  # the run's --envs
-    val = env >= envs - args.val_envs
-    if not val.any() or val.all():
-        raise SystemExit(f"--val-envs {args.val_envs} of the run's {envs} envs: no train or no validation labels")
+    lib, obs, act, env, frames, rounds, val = load_split(args)
     ref = reference_features(lib, frames)
     fits, students = {}, {}
     for name, x in (("student_goal", obs), ("student_reference", np.concatenate([obs, ref], 1))):

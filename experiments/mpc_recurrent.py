@@ -131,26 +131,20 @@ def main(argv=None) -> None:
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s", datefmt="%H:%M:%S")
 
-    from mpc_dagger import load_run_with_frames
-    from mpc_privileged import fit_student, student_policy
+    from mpc_privileged import fit_student, load_split, student_policy
 
     from warploco.atomic import write_text_atomic
     from warploco.config import EnvCfg
     from warploco.imitation import closed_loop as CL
-    from warploco.imitation import pretrain as P
 
     t0 = time.perf_counter()
-    lib = P.load_library(args.motions)
-    obs, act, env, frames, rounds = load_run_with_frames(args.run, lib, args.holdout)
-    envs = int(env.max()) + 1  # the run's --envs
+    lib, obs, act, env, frames, rounds, val = load_split(args)
     sizes = np.diff([0] + [r["labels"] for r in rounds]).tolist()
-    eps = episodes(frames, env, sizes)
-    is_val = [bool(env[e[0]] >= envs - args.val_envs) for e in eps]
-    tr = [e for e, v in zip(eps, is_val, strict=True) if not v]
-    va = [e for e, v in zip(eps, is_val, strict=True) if v]
+    eps = episodes(frames, env, sizes)  # an episode is one env's rows: wholly train or wholly validation
+    tr = [e for e in eps if not val[e[0]]]
+    va = [e for e in eps if val[e[0]]]
     x, y = obs.astype(np.float32), act.astype(np.float32)
     rec, fit_rec = fit_recurrent(x, y, tr, va, epochs=args.epochs, lr=args.lr, batch=args.batch, seed=args.seed)
-    val = env >= envs - args.val_envs
     mlp, fit_mlp = fit_student(x, y, val, epochs=args.epochs, lr=1e-3, batch=512, seed=args.seed)
     fits = {"student_goal": fit_mlp, "student_recurrent": fit_rec}
     for n, f in fits.items():

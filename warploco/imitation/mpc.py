@@ -194,16 +194,19 @@ class BatchedMpc:
             for fi in f.tolist()
         ])  # fmt: skip
 
-    def _plan_costs(self, idx: torch.Tensor, x0: torch.Tensor, v0: torch.Tensor, off: torch.Tensor) -> torch.Tensor:
-        """Costs (E, samples) of the offset plans ``off`` (E, samples, H, 19) from states ``x0``, ``v0``."""
+    def _plan_costs(self, ff: torch.Tensor, nxt: torch.Tensor, x0: torch.Tensor, v0: torch.Tensor,
+                    off: torch.Tensor) -> torch.Tensor:  # fmt: skip
+        """Costs (E, samples) of the offset plans ``off`` (E, samples, H, 19) around the feedforward targets ``ff``
+        (E, H, 19) from the states ``x0``, ``v0`` (one row per plan, E * samples); ``nxt`` (E * samples, H): the
+        reference frame each step reaches."""
         c, dev, dt = self.cfg, self.sim.device, self.sim.dtype
         e, n = off.shape[:2]
-        x, v = x0.repeat_interleave(n, 0), v0.repeat_interleave(n, 0)
+        x, v = x0, v0
         cost = torch.zeros(e * n, dtype=dt, device=dev)
         for j in range(c.horizon):
-            tg = self._clip_targets(self.u_ff[idx[:, j]][:, None] + off[:, :, j]).reshape(e * n, -1)
+            tg = self._clip_targets(ff[:, j][:, None] + off[:, :, j]).reshape(e * n, -1)
             x, v = self.sim.step(x, v, tg)
-            r = torch.minimum(idx[:, j] + 1, self.last[idx[:, j]]).repeat_interleave(n)
+            r = nxt[:, j]
             ok = torch.isfinite(x).all(1) & torch.isfinite(v).all(1)
             x = torch.where(ok[:, None], x, self.qpos_ref[r])
             v = torch.where(ok[:, None], v, torch.zeros_like(v))
@@ -228,13 +231,16 @@ class BatchedMpc:
         if not c.warm_start:
             self.best.zero_()
         centre = self.best
-        x0 = torch.as_tensor(np.asarray(qpos), dtype=dt, device=dev)
-        v0 = torch.as_tensor(np.asarray(qvel), dtype=dt, device=dev)
+        # the same in every planning round: the states (one row per plan), feedforward targets, frames reached
+        n = c.samples
+        x0 = torch.as_tensor(np.asarray(qpos), dtype=dt, device=dev).repeat_interleave(n, 0)
+        v0 = torch.as_tensor(np.asarray(qvel), dtype=dt, device=dev).repeat_interleave(n, 0)
+        ff, nxt = self.u_ff[idx], torch.minimum(idx + 1, self.last[idx]).repeat_interleave(n, 0)
         for it in range(c.iterations):
             off = centre[:, None] + self._noise(f, it).repeat_interleave(c.knot, dim=2)[:, :, :h]  # (E, N, H, 19)
             off[:, 0] = centre
             off[:, 1] = 0.0
-            cost = self._plan_costs(idx, x0, v0, off)
+            cost = self._plan_costs(ff, nxt, x0, v0, off)
             if c.temperature > 0:
                 rel = cost - cost.min(1, keepdim=True).values
                 spread = rel.std(1, keepdim=True).clamp_min(1e-9)
@@ -245,7 +251,7 @@ class BatchedMpc:
         chosen = centre
         self.best = torch.cat([chosen[:, 1:], chosen[:, -1:]], 1)
         self.last_cost = cost
-        return self._clip_targets(self.u_ff[idx[:, 0]] + chosen[:, 0]).double().cpu().numpy()
+        return self._clip_targets(ff[:, 0] + chosen[:, 0]).double().cpu().numpy()
 
 
 class MpcEnsemble:
