@@ -140,6 +140,8 @@ def main(argv=None) -> None:
     p.add_argument("--weight-decay", type=float, default=0.0, help="AdamW weight decay (0: Adam)")
     p.add_argument("--eval-envs", type=int, default=64, help="envs per clip kind of the table; 0: fits only")
     p.add_argument("--eval-horizon-s", type=float, default=4.0)
+    p.add_argument("--eval-clips", nargs="+", default=None,
+                   help="clips of the closed-loop table (default: --holdout; training clips test the fit itself)")
     p.add_argument("--device", default="cpu", help="torch device of the fits (cuda:0 on a GPU)")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
@@ -165,11 +167,14 @@ def main(argv=None) -> None:
     cfg = CL.ClosedLoopCfg(num_envs=args.eval_envs, horizon_s=args.eval_horizon_s, seed=args.seed + 1000)
     experts = {n: student_policy(m, lib, reference=n == "student_reference") for n, m in students.items()}
     rows = []
+    clips = list(args.eval_clips or args.holdout)
+    held_out = set(clips) <= set(args.holdout)
     if args.eval_envs > 0:
-        rows = CL.measure(lib, {"run_actor": run_actor}, cfg, clips=list(args.holdout), engine="mujoco",
-                          env_cfg=EnvCfg(), experts=experts)  # fmt: skip
-        print(CL.format_table(rows, title="C MuJoCo, held-out clips"))
+        rows = CL.measure(lib, {"run_actor": run_actor}, cfg, clips=clips, engine="mujoco", env_cfg=EnvCfg(),
+                          experts=experts)  # fmt: skip
+        print(CL.format_table(rows, title=f"C MuJoCo, {'held-out' if held_out else 'not held-out'} clips {clips}"))
     report = {"labels": len(obs), "val_labels": int(val.sum()), "rounds": len(rounds), "fits": fits, "rows": rows,
+              "eval_clips": clips, "eval_clips_held_out": held_out,
               "wall_s": time.perf_counter() - t0,
               "meta": {"script": "experiments/mpc_privileged.py", "args": {k: str(v) for k, v in vars(args).items()},
                        "lookahead": list(LOOKAHEAD)}}  # fmt: skip
