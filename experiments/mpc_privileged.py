@@ -114,6 +114,14 @@ def load_split(args):
 
     lib = P.load_library(args.motions)
     obs, act, env, frames, rounds = load_run_with_frames(args.run, lib, args.holdout)
+    n = getattr(args, "labels", None)
+    if n is not None:  # the labels of the run's first rounds (a learning curve over DAgger's own order)
+        counts = [int(r["labels"]) for r in rounds]
+        if n not in counts:
+            raise SystemExit(f"--labels {n}: expected the label count at the end of one of the run's rounds "
+                             f"({args.run / 'rounds.json'}: {counts})")  # fmt: skip
+        rounds = rounds[: counts.index(n) + 1]
+        obs, act, env, frames = obs[:n], act[:n], env[:n], frames[:n]
     envs = int(env.max()) + 1  # the run's --envs
     val = env >= envs - args.val_envs
     if not val.any() or val.all():
@@ -128,6 +136,12 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--holdout", nargs="+", required=True)
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--val-envs", type=int, default=2, help="the run's --val-envs (the same trajectories held out)")
+    p.add_argument(
+        "--labels",
+        type=int,
+        default=None,
+        help="fit only the labels of the run's first rounds (the count at the end of a round; default: all)",
+    )
     p.add_argument("--epochs", type=int, default=60)
     p.add_argument("--lr", type=float, default=1e-3)
 
@@ -140,8 +154,12 @@ def main(argv=None) -> None:
     p.add_argument("--weight-decay", type=float, default=0.0, help="AdamW weight decay (0: Adam)")
     p.add_argument("--eval-envs", type=int, default=64, help="envs per clip kind of the table; 0: fits only")
     p.add_argument("--eval-horizon-s", type=float, default=4.0)
-    p.add_argument("--eval-clips", nargs="+", default=None,
-                   help="clips of the closed-loop table (default: --holdout; training clips test the fit itself)")
+    p.add_argument(
+        "--eval-clips",
+        nargs="+",
+        default=None,
+        help="clips of the closed-loop table (default: --holdout; training clips test the fit itself)",
+    )
     p.add_argument("--device", default="cpu", help="torch device of the fits (cuda:0 on a GPU)")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
