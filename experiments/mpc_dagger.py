@@ -395,26 +395,40 @@ def make_mpc(lib, num_envs: int, env_cfg, args, *, seed: int):
     return one(seed) if k == 1 else M.MpcEnsemble([one(seed + 7919 * i) for i in range(k)])
 
 
-def mpc_rows(lib, names, cfg, env_cfg, args, *, baselines: bool = False) -> list[dict]:
+def mpc_rows(lib, names, cfg, env_cfg, args, *, baselines: bool = False, blend_actor=None,
+             blends: tuple[float, ...] = ()) -> list[dict]:  # fmt: skip
     """The MPC expert as a row of the C MuJoCo table (``closed_loop.measure``'s starts, horizon and held
     errors); with ``baselines`` also the table's parameter-free rows of the same starts (else dropped: the main
-    table has them)."""
+    table has them). With ``blend_actor`` and ``blends``, one more row per α, ``mpc_blend_<α>``: the executed
+    action is ``(1 - α) · expert + α · actor`` (the expert replans from the state that reached; α = 1 is the
+    actor alone), i.e. how much of the actor's deviation from the expert the closed loop tolerates."""
     from warploco import robot
     from warploco.imitation import closed_loop as CL
+    from warploco.imitation import dagger as D
 
     mpc = make_mpc(lib, cfg.num_envs, env_cfg, args, seed=args.seed + 99)
     q0, scale = robot.H1.default_joint_pos, env_cfg.control.action_scale
+    actor = D.actor_policy(blend_actor) if blend_actor is not None else None
 
-    def make(roll):
-        mpc.reset()  # fresh plans for each clip kind's starts
+    def expert_row(alpha: float):
+        def make(roll):
+            mpc.reset()  # fresh plans for each clip kind's starts
 
-        def policy(obs):
-            return torch.as_tensor((mpc(roll._frame.numpy(), roll.qpos, roll.qvel) - q0) / scale)
+            def policy(obs):
+                a = torch.as_tensor((mpc(roll._frame.numpy(), roll.qpos, roll.qvel) - q0) / scale)
+                return a if alpha == 0 else (1 - alpha) * a + alpha * actor(obs).to(a.dtype)
 
-        return policy
+            return policy
 
-    rows = CL.measure(lib, {}, cfg, clips=names, engine="mujoco", env_cfg=env_cfg, experts={"mpc_expert": make})
-    return rows if baselines else [r for r in rows if r["policy"] == "mpc_expert"]
+        return make
+
+    experts = {"mpc_expert": expert_row(0.0)}
+    for alpha in blends:
+        if not 0 < alpha <= 1 or actor is None:
+            raise ValueError(f"blend {alpha}: expected 0 < α <= 1 and an actor to blend")
+        experts[f"mpc_blend_{alpha:g}"] = expert_row(alpha)
+    rows = CL.measure(lib, {}, cfg, clips=names, engine="mujoco", env_cfg=env_cfg, experts=experts)
+    return rows if baselines else [r for r in rows if r["policy"].startswith("mpc_")]
 
 
 if __name__ == "__main__":

@@ -43,10 +43,16 @@ def main(argv=None) -> None:
     )
     p.add_argument("--device", default="cpu", help="Warp device of --backend warp (cuda:0 on a GPU)")
     p.add_argument("--horizon-s", type=float, default=4.0)
+    p.add_argument("--blend-actor", type=Path, help="an actor file: rows mpc_blend_<α> execute (1-α)·expert + α·actor")
+    p.add_argument("--blend", type=float, nargs="+", default=[], help="the α of those rows (0 < α <= 1)")
     p.add_argument("--seed", type=int, default=0, help="as mpc_dagger.py's --seed (experts seed + 99, starts + 1000)")
     args = p.parse_args(argv)
     if args.experts < 1 or args.out.suffix != ".json":
         raise SystemExit(f"--experts >= 1 and a .json --out expected, got {args.experts}, {args.out}")
+    if bool(args.blend) != (args.blend_actor is not None) or not all(0 < a <= 1 for a in args.blend):
+        raise SystemExit(
+            f"--blend-actor and --blend (each in (0, 1]) go together, got {args.blend_actor}, {args.blend}"
+        )
 
     from mpc_dagger import mpc_rows
 
@@ -65,16 +71,22 @@ def main(argv=None) -> None:
                             no_warm_start=args.no_warm_start, frame_noise=args.frame_noise,
                             iterations=args.iterations, w_v=args.w_v)  # fmt: skip
     cfg = CL.ClosedLoopCfg(num_envs=args.envs, horizon_s=args.horizon_s, seed=args.seed + 1000)
-    rows = mpc_rows(lib, list(args.clips), cfg, EnvCfg(), ns, baselines=True)  # + zero_action, replay, extrapolate
+    blend_actor = None
+    if args.blend_actor is not None:
+        from warploco.actor import load_actor
+
+        blend_actor, _ = load_actor(args.blend_actor)
+    rows = mpc_rows(lib, list(args.clips), cfg, EnvCfg(), ns, baselines=True, blend_actor=blend_actor,
+                    blends=tuple(args.blend))  # + zero_action, replay, extrapolate  # fmt: skip
     report = {
         "rows": rows,
         "wall_s": time.perf_counter() - t0,
         "meta": {"script": "experiments/mpc_expert_row.py", "args": {k: str(v) for k, v in vars(args).items()}},
     }
     write_text_atomic(args.out, json.dumps(report, indent=1, default=float))
-    print(f"{'kind':<10} {'policy':<12} {'survival mean / median [s]':>27} {'finished':>9} {'joint err':>10}")
+    print(f"{'kind':<10} {'policy':<16} {'survival mean / median [s]':>27} {'finished':>9} {'joint err':>10}")
     for r in rows:
-        print(f"{r['kind']:<10} {r['policy']:<12} {r['survival_mean_s']:>15.2f} / {r['survival_median_s']:<9.2f} "
+        print(f"{r['kind']:<10} {r['policy']:<16} {r['survival_mean_s']:>15.2f} / {r['survival_median_s']:<9.2f} "
               f"{r['finished_frac']:>9.2f} {r['joint_err']:>10.3f}")  # fmt: skip
 
 
