@@ -15,7 +15,8 @@
 #   bash experiments/gpu_lease.sh mpc_eval [ENVS]             its actor's closed-loop table, both engines -> $OUT/mpc_eval.tgz
 #   bash experiments/gpu_lease.sh mpc_expert [ENVS]          the expert's own held-out rows (MPC_ARGS) -> $OUT/mpc_expert.tgz
 #   bash experiments/gpu_lease.sh mpc_priv                    goal-only vs reference-observing students on its labels
-#                                                             (experiments/mpc_privileged.py) -> $OUT/mpc_priv.tgz
+#                                                             (experiments/mpc_privileged.py) -> $OUT/mpc_priv.tgz;
+#                                                             PRIV_LABELS="N ...": + fits of the first rounds' labels
 #
 # Prerequisite on the machine: the staged site (. /tmp/site/env.sh). The motion set is built once per
 # machine into /tmp/lib/default.npz.
@@ -133,10 +134,17 @@ case $job in
     ;;
   mpc_priv)  # issue 17: does the observation limit the distilled actor? (the mpc_dagger job's labels, same machine)
     hold="cmu_02_01_walk Synthetic/walk_turn_right_poses Synthetic/sidestep_right_poses"
+    # PRIV_LABELS="N1 N2 ...": also a learning curve, the students of the run's first rounds only (each N a label
+    # count at the end of a round, rounds.json's "labels"), into labels_N/
     mkdir -p /tmp/o_mpc_priv
     timeout 400 python experiments/mpc_privileged.py --motions /tmp/lib/default.npz --run /tmp/o_mpc --holdout $hold \
       --out /tmp/o_mpc_priv --val-envs 64 --device cuda:0 --epochs 30 --batch 4096 --eval-envs 256 \
       --eval-horizon-s 4 2>&1 | tee /tmp/o_mpc_priv/log.txt
+    for n in ${PRIV_LABELS:-}; do
+      timeout 300 python experiments/mpc_privileged.py --motions /tmp/lib/default.npz --run /tmp/o_mpc --holdout $hold \
+        --out "/tmp/o_mpc_priv/labels_$n" --labels "$n" --val-envs 64 --device cuda:0 --epochs 30 --batch 4096 \
+        --eval-envs 256 --eval-horizon-s 4 2>&1 | tail -20 | tee -a /tmp/o_mpc_priv/log.txt
+    done
     pack /tmp/o_mpc_priv mpc_priv
     ;;
   *)
