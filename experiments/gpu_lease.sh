@@ -136,14 +136,15 @@ case $job in
     hold="cmu_02_01_walk Synthetic/walk_turn_right_poses Synthetic/sidestep_right_poses"
     # PRIV_LABELS="N1 N2 ...": also a learning curve, the students of the run's first rounds only (each N a label
     # count at the end of a round, rounds.json's "labels"), into labels_N/
+    priv() {  # priv TIMEOUT ARGS...: the students of the mpc_dagger job's labels
+      local t=$1; shift
+      timeout "$t" python experiments/mpc_privileged.py --motions /tmp/lib/default.npz --run /tmp/o_mpc --holdout $hold \
+        --val-envs 64 --device cuda:0 --epochs 30 --batch 4096 --eval-envs 256 --eval-horizon-s 4 "$@" 2>&1
+    }
     mkdir -p /tmp/o_mpc_priv
-    timeout 400 python experiments/mpc_privileged.py --motions /tmp/lib/default.npz --run /tmp/o_mpc --holdout $hold \
-      --out /tmp/o_mpc_priv --val-envs 64 --device cuda:0 --epochs 30 --batch 4096 --eval-envs 256 \
-      --eval-horizon-s 4 2>&1 | tee /tmp/o_mpc_priv/log.txt
+    priv 400 --out /tmp/o_mpc_priv | tee /tmp/o_mpc_priv/log.txt
     for n in ${PRIV_LABELS:-}; do
-      timeout 300 python experiments/mpc_privileged.py --motions /tmp/lib/default.npz --run /tmp/o_mpc --holdout $hold \
-        --out "/tmp/o_mpc_priv/labels_$n" --labels "$n" --val-envs 64 --device cuda:0 --epochs 30 --batch 4096 \
-        --eval-envs 256 --eval-horizon-s 4 2>&1 | tail -20 | tee -a /tmp/o_mpc_priv/log.txt
+      priv 300 --out "/tmp/o_mpc_priv/labels_$n" --labels "$n" | tail -20 | tee -a /tmp/o_mpc_priv/log.txt
     done
     pack /tmp/o_mpc_priv mpc_priv
     ;;

@@ -399,9 +399,10 @@ def mpc_rows(lib, names, cfg, env_cfg, args, *, baselines: bool = False, blend_a
              blends: tuple[float, ...] = ()) -> list[dict]:  # fmt: skip
     """The MPC expert as a row of the C MuJoCo table (``closed_loop.measure``'s starts, horizon and held
     errors); with ``baselines`` also the table's parameter-free rows of the same starts (else dropped: the main
-    table has them). With ``blend_actor`` and ``blends``, one more row per α, ``mpc_blend_<α>``: the executed
-    action is ``(1 - α) · expert + α · actor`` (the expert replans from the state that reached; α = 1 is the
-    actor alone), i.e. how much of the actor's deviation from the expert the closed loop tolerates."""
+    table has them). With ``blend_actor``, its own row (``actor``, the same starts) and one more row per α of
+    ``blends``, ``mpc_blend_<α>``: the executed action is ``(1 - α) · expert + α · actor`` (the expert replans
+    from the state that reached), i.e. how much of the actor's deviation from the expert the closed loop
+    tolerates."""
     from warploco import robot
     from warploco.imitation import closed_loop as CL
     from warploco.imitation import dagger as D
@@ -427,8 +428,9 @@ def mpc_rows(lib, names, cfg, env_cfg, args, *, baselines: bool = False, blend_a
         if not 0 < alpha <= 1 or actor is None:
             raise ValueError(f"blend {alpha}: expected 0 < α <= 1 and an actor to blend")
         experts[f"mpc_blend_{alpha:g}"] = expert_row(alpha)
-    rows = CL.measure(lib, {}, cfg, clips=names, engine="mujoco", env_cfg=env_cfg, experts=experts)
-    return rows if baselines else [r for r in rows if r["policy"].startswith("mpc_")]
+    actors = {} if blend_actor is None else {"actor": blend_actor}
+    rows = CL.measure(lib, actors, cfg, clips=names, engine="mujoco", env_cfg=env_cfg, experts=experts)
+    return rows if baselines else [r for r in rows if r["policy"] not in CL.ROW_NAMES]
 
 
 if __name__ == "__main__":

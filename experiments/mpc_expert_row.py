@@ -43,7 +43,8 @@ def main(argv=None) -> None:
     )
     p.add_argument("--device", default="cpu", help="Warp device of --backend warp (cuda:0 on a GPU)")
     p.add_argument("--horizon-s", type=float, default=4.0)
-    p.add_argument("--blend-actor", type=Path, help="an actor file: rows mpc_blend_<α> execute (1-α)·expert + α·actor")
+    p.add_argument("--blend-actor", type=Path, help="an actor file: its own row (actor) and rows mpc_blend_<α> that "
+                   "execute (1-α)·expert + α·actor")  # fmt: skip
     p.add_argument("--blend", type=float, nargs="+", default=[], help="the α of those rows (0 < α <= 1)")
     p.add_argument("--seed", type=int, default=0, help="as mpc_dagger.py's --seed (experts seed + 99, starts + 1000)")
     args = p.parse_args(argv)

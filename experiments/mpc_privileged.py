@@ -114,7 +114,7 @@ def load_split(args):
 
     lib = P.load_library(args.motions)
     obs, act, env, frames, rounds = load_run_with_frames(args.run, lib, args.holdout)
-    n = getattr(args, "labels", None)
+    n = args.labels
     if n is not None:  # the labels of the run's first rounds (a learning curve over DAgger's own order)
         counts = [int(r["labels"]) for r in rounds]
         if n not in counts:
