@@ -9,7 +9,9 @@ keeps walking clips up (:class:`warploco.imitation.mpc.BatchedMpc`). This script
 1. start from an actor (``--init``: any ``actor.pt``, e.g. ``warploco pretrain``'s);
 2. each round: ``--envs`` C MuJoCo envs start at random training-clip frames; every step the MPC labels the
    state the robot is in; the executed action is the MPC's with probability ``beta`` (1 in round 0, then
-   ``--beta``), else the actor's (DAgger); an env that falls or reaches its clip's end restarts elsewhere;
+   ``--beta``), else the actor's (DAgger; ``--mix blend``: every step executes ``beta * mpc + (1 - beta) * actor``,
+   which keeps the episodes long while the actor's share grows); an env that falls or reaches its clip's end
+   restarts elsewhere;
 3. after each round the actor is fitted (MSE on the action, Adam) to all labels so far; the labels
    (``labels.npz``), the actor (``actor_mpc_dagger.pt``) and the rounds (``rounds.json``) are written after
    every round, atomically, so a run cut short (a 10-minute GPU command) continues with ``--resume DIR``
@@ -73,8 +75,21 @@ class Collector:
         return fell, envs
 
 
-def collect(col: Collector, mpc, actor, steps: int, beta: float, rng) -> dict:
-    """One DAgger round: ``steps`` steps of every env; returns obs, MPC actions, each label's reference frame
+def mix_actions(a_mpc: np.ndarray, a_act: np.ndarray, beta: float, mix: str, rng) -> np.ndarray:
+    """The executed action of a DAgger step, ``(envs, 19)``: ``switch``, each env's MPC action with probability
+    ``beta`` else its actor's; ``blend``, ``beta * a_mpc + (1 - beta) * a_act``."""
+    if mix == "blend":
+        return beta * a_mpc + (1.0 - beta) * a_act
+    if mix != "switch":
+        raise ValueError(f"mix: expected 'switch' or 'blend', got {mix!r}")
+    use = rng.random(len(a_mpc)) < beta
+    return np.where(use[:, None], a_mpc, a_act)
+
+
+def collect(col: Collector, mpc, actor, steps: int, beta: float, rng, *, mix: str = "switch") -> dict:
+    """One DAgger round: ``steps`` steps of every env (``mix``: ``switch``, the MPC's action with probability
+    ``beta`` else the actor's; ``blend``, their convex combination with weight ``beta`` on the MPC's); returns
+    obs, MPC actions, each label's reference frame
     (``frames``: the global library frame the env was at), and the survival of this round's executed policy
     (episode lengths of completed episodes)."""
     from warploco import robot
@@ -96,8 +111,7 @@ def collect(col: Collector, mpc, actor, steps: int, beta: float, rng) -> dict:
         if beta < 1.0:
             with torch.no_grad():
                 a_act = np.clip(act(actor, obs).double().numpy(), -clip, clip)
-            use = rng.random(r.num_envs) < beta
-            a = np.where(use[:, None], a_mpc, a_act)
+            a = mix_actions(a_mpc, a_act, beta, mix, rng)
         else:
             a = a_mpc
         fell, envs = col.step(frames, a, min_remaining=50)
@@ -166,6 +180,8 @@ def main(argv=None) -> None:
     p.add_argument("--envs", type=int, default=32)
     p.add_argument("--steps", type=int, default=100, help="steps per round and env")
     p.add_argument("--beta", type=float, default=0.5, help="MPC share of executed actions after round 0")
+    p.add_argument("--mix", choices=["switch", "blend"], default="switch", help="how rounds >= 1 mix MPC and "
+                   "actor: switch per env and step with probability beta, or blend the two actions")  # fmt: skip
     p.add_argument("--epochs", type=int, default=30)
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--samples", type=int, default=64)
@@ -232,7 +248,7 @@ def main(argv=None) -> None:
     for k in range(len(rounds), len(rounds) + args.rounds):
         t0 = time.perf_counter()
         beta = 1.0 if k == 0 else args.beta * args.beta_decay ** (k - 1)
-        res = collect(col, mpc, actor, args.steps, beta, rng)
+        res = collect(col, mpc, actor, args.steps, beta, rng, mix=args.mix)
         obs_all.append(res["obs"])
         act_all.append(res["act"])
         env_all.append(np.tile(np.arange(args.envs, dtype=np.int32), args.steps))  # rows: (step, env), env fastest
@@ -246,8 +262,8 @@ def main(argv=None) -> None:
                  batch=512 if args.envs < 256 else 4096, device=args.device,
                  val=(obs[val], target[val]) if val.any() else None)  # fmt: skip
         hist = fr["train"]
-        rounds.append({"round": k, "beta": beta, "labels": len(obs), "falls": res["falls"],
-                       "episodes": res["episodes"], "mean_episode_s": res["mean_episode_s"],
+        rounds.append({"round": k, "beta": beta, "mix": args.mix if k > 0 else "expert", "labels": len(obs),
+                       "falls": res["falls"], "episodes": res["episodes"], "mean_episode_s": res["mean_episode_s"],
                        "fit_first": hist[0], "fit_last": hist[-1], "val_best": min(fr["val"], default=None),
                        "best_epoch": fr["best_epoch"], "wall_s": time.perf_counter() - t0,
                        "expert": expert_spec(args)})  # fmt: skip

@@ -203,3 +203,21 @@ def test_mpc_dagger_resume_refuses_another_expert(tmp_path):
     ns.iterations = 4
     with pytest.raises(SystemExit, match=r"field 'expert'.*iterations.*\(1, 4\)"):
         MD.check_expert(tmp_path, rounds, MD.expert_spec(ns))
+
+
+def test_dagger_mixes_switch_and_blend():
+    """``switch`` executes one of the two actions per env; ``blend`` their convex combination."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+    import mpc_dagger as MD
+
+    a_mpc, a_act = np.ones((64, 19)), -np.ones((64, 19))
+    blend = MD.mix_actions(a_mpc, a_act, 0.25, "blend", np.random.default_rng(0))
+    np.testing.assert_allclose(blend, -0.5)
+    sw = MD.mix_actions(a_mpc, a_act, 0.25, "switch", np.random.default_rng(0))
+    assert set(np.unique(sw)) == {-1.0, 1.0} and (sw == sw[:, :1]).all()  # whole actions, never a mix
+    assert 4 <= (sw[:, 0] > 0).sum() <= 28  # about a quarter of the 64 envs execute the MPC's action
+    with pytest.raises(ValueError, match="mix"):
+        MD.mix_actions(a_mpc, a_act, 0.25, "average", np.random.default_rng(0))
