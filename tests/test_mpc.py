@@ -221,3 +221,25 @@ def test_dagger_mixes_switch_and_blend():
     assert 4 <= (sw[:, 0] > 0).sum() <= 28  # about a quarter of the 64 envs execute the MPC's action
     with pytest.raises(ValueError, match="mix"):
         MD.mix_actions(a_mpc, a_act, 0.25, "average", np.random.default_rng(0))
+
+
+def test_es_gradient_points_up_a_linear_fitness():
+    """The antithetic, rank-shaped ES estimate of ``experiments/mpc_es.py`` ascends: on f(theta) = c . theta its
+    direction matches c (and flips with c); the ranks are centred."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+    import mpc_es as ES
+
+    r = ES.centred_ranks(np.array([3.0, -1.0, 2.0, 0.0]))
+    np.testing.assert_allclose(r, [0.5, -0.5, 1 / 6, -1 / 6])
+    rng = np.random.default_rng(0)
+    c = rng.standard_normal(20)
+    eps = rng.standard_normal((400, 20))
+    theta, sigma = rng.standard_normal(20), 0.1
+    for sign in (1.0, -1.0):
+        f_plus, f_minus = (eps * sigma + theta) @ (sign * c), (-eps * sigma + theta) @ (sign * c)
+        g = ES.es_gradient(eps, f_plus, f_minus, sigma)
+        cos = g @ (sign * c) / np.linalg.norm(g) / np.linalg.norm(c)
+        assert cos > 0.9, cos
