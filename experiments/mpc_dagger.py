@@ -294,10 +294,16 @@ def main(argv=None) -> None:
         tables.setdefault("mujoco_heldout", []).extend(mpc_rows(lib, list(args.holdout), ecfg, env_cfg, args))
     report = {"rounds": rounds, "tables": tables, "wall_s": time.perf_counter() - t_start, "meta": meta}
     write_text_atomic(args.out / "mpc_dagger.json", json.dumps(report, indent=1, default=float))
-    print(f"{'table':<16} {'kind':<10} {'policy':<18} {'survival mean [s]':>17} {'finished':>9} {'joint err':>10}")
+    print_short_tables(tables)
+
+
+def print_short_tables(tables: dict[str, list[dict]], *, policy_width: int = 18) -> None:
+    """The short table printed last: one line per closed-loop row of every named table."""
+    print(f"{'table':<16} {'kind':<10} {'policy':<{policy_width}} {'survival mean [s]':>17} {'finished':>9} "
+          f"{'joint err':>10}")  # fmt: skip
     for name, rows in tables.items():
         for r in rows:
-            print(f"{name:<16} {r['kind']:<10} {r['policy']:<18} {r['survival_mean_s']:>17.2f} "
+            print(f"{name:<16} {r['kind']:<10} {r['policy']:<{policy_width}} {r['survival_mean_s']:>17.2f} "
                   f"{r['finished_frac']:>9.2f} {r['joint_err']:>10.3f}")  # fmt: skip
 
 

@@ -50,6 +50,7 @@ def es_gradient(eps: np.ndarray, f_plus: np.ndarray, f_minus: np.ndarray, sigma:
 
 
 def fitness(rows: list[dict], joint_weight: float) -> float:
+    """Mean over the clip kinds' rows of survival [s] - ``joint_weight`` x joint error [rad]."""
     return float(np.mean([r["survival_mean_s"] - joint_weight * r["joint_err"] for r in rows]))
 
 
@@ -57,9 +58,10 @@ class Evaluator:
     """Closed-loop rollouts of one policy from fixed starts per clip kind (C MuJoCo)."""
 
     def __init__(self, lib, clips: list[str], envs: int, horizon_s: float, env_cfg, start_noise: float = 0.02):
+        from warploco import robot
         from warploco.imitation import closed_loop as CL
 
-        self.CL, self.lib, self.env_cfg = CL, lib, env_cfg
+        self.CL, self.lib, self.env_cfg, self.num_joints = CL, lib, env_cfg, robot.NUM_JOINTS
         self.roll = CL.MjReferenceRollout(lib, envs, env_cfg=env_cfg, goal_lookahead=5)
         self.steps = max(1, int(round(horizon_s / env_cfg.policy_dt)))
         self.by_kind: dict[str, list[int]] = {}
@@ -73,7 +75,7 @@ class Evaluator:
         out = {}
         for kind, cl in self.by_kind.items():
             starts = self.roll.sample_starts(cl, rng, min_remaining=self.steps)
-            out[kind] = (starts, self.start_noise * rng.standard_normal((self.envs, 19)))
+            out[kind] = (starts, self.start_noise * rng.standard_normal((self.envs, self.num_joints)))
         return out
 
     def rows(self, make_policy, starts: dict) -> list[dict]:
@@ -87,6 +89,7 @@ class Evaluator:
 
 
 def main(argv=None) -> None:
+    from mpc_dagger import print_short_tables
     from mpc_privileged import add_run_arguments, fit_student, load_split, reference_features, student_policy
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -183,11 +186,7 @@ def main(argv=None) -> None:
     }
     args.out.mkdir(parents=True, exist_ok=True)
     write_text_atomic(args.out / "mpc_es.json", json.dumps(report, indent=1, default=float))
-    print(f"{'table':<8} {'kind':<10} {'policy':<22} {'survival [s]':>12} {'finished':>9} {'joint err':>10}")
-    for split, rows in tables.items():
-        for r in rows:
-            print(f"{split:<8} {r['kind']:<10} {r['policy']:<22} {r['survival_mean_s']:>12.2f} "
-                  f"{r['finished_frac']:>9.2f} {r['joint_err']:>10.3f}")  # fmt: skip
+    print_short_tables(tables, policy_width=22)
 
 
 if __name__ == "__main__":
