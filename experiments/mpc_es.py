@@ -10,7 +10,8 @@ antithetic evolution strategies (Salimans et al. 2017) on the last layer of the 
 2. ``--iterations`` ES steps: ``--pairs`` antithetic perturbations ``+-sigma * eps`` of the last linear layer,
    each rolled out in C MuJoCo from the same ``--envs`` starts on the **training** clips (common random numbers;
    new starts every iteration), fitness = mean survival [s] - ``--joint-weight`` x joint error [rad] over the
-   clip kinds (errors with the state at a fall held, as ``warploco track``); centred-rank weights, Adam step;
+   clip kinds (errors with the state at a fall held, as ``warploco track``); centred-rank weights, a
+   ``torch.optim.Adam`` step;
 3. the closed-loop table on the held-out clips (64 envs, the same starts as ``mpc_privileged.py``'s table): the
    parameter-free rows, the student before and after ES.
 
@@ -64,10 +65,7 @@ class Evaluator:
         self.CL, self.lib, self.env_cfg, self.num_joints = CL, lib, env_cfg, robot.NUM_JOINTS
         self.roll = CL.MjReferenceRollout(lib, envs, env_cfg=env_cfg, goal_lookahead=5)
         self.steps = max(1, int(round(horizon_s / env_cfg.policy_dt)))
-        self.by_kind: dict[str, list[int]] = {}
-        for n in clips:
-            c = lib.clip_names.index(n)
-            self.by_kind.setdefault(CL.clip_kind(lib, c), []).append(c)
+        self.by_kind = CL.clips_by_kind(lib, clips)
         self.envs, self.start_noise = envs, start_noise
 
     def draw(self, seed: int) -> dict:
@@ -79,13 +77,9 @@ class Evaluator:
         return out
 
     def rows(self, make_policy, starts: dict) -> list[dict]:
-        rows = []
-        for kind, (s, offset) in starts.items():
-            self.roll.start(s, joint_offset=offset)
-            res = self.roll.run(make_policy(self.roll), self.steps)
-            names = [self.lib.clip_names[c] for c in self.by_kind[kind]]
-            rows.append(self.CL._row("es", kind, res, self.env_cfg.policy_dt, names))
-        return rows
+        return [self.CL.policy_row(self.roll, "es", kind, make_policy(self.roll), s, offset, self.steps,
+                                   self.env_cfg.policy_dt, [self.lib.clip_names[c] for c in self.by_kind[kind]])
+                for kind, (s, offset) in starts.items()]  # fmt: skip
 
 
 def main(argv=None) -> None:
@@ -137,7 +131,9 @@ def main(argv=None) -> None:
     train_clips = [n for n in lib.clip_names if n not in args.holdout]
     ev = Evaluator(lib, train_clips, args.envs, args.horizon_s, env_cfg)
     rng = np.random.default_rng(args.seed + 31)
-    theta, m, v = theta0.copy(), np.zeros_like(theta0), np.zeros_like(theta0)
+    theta_t = torch.tensor(theta0, requires_grad=True)  # float64; Adam ascends the ES estimate
+    opt = torch.optim.Adam([theta_t], lr=args.es_lr, maximize=True)
+    theta = theta0.copy()
     probe = copy.deepcopy(student)
     history = []
     for it in range(args.iterations):
@@ -151,11 +147,10 @@ def main(argv=None) -> None:
                 f[s, i] = fitness(ev.rows(student_policy(probe, lib, reference=True), starts), args.joint_weight)
         set_theta(probe, theta)
         centre = ev.rows(student_policy(probe, lib, reference=True), starts)
-        g = es_gradient(eps, f[0], f[1], args.sigma)
-        m = 0.9 * m + 0.1 * g
-        v = 0.999 * v + 0.001 * g * g
-        step = args.es_lr * (m / (1 - 0.9 ** (it + 1))) / (np.sqrt(v / (1 - 0.999 ** (it + 1))) + 1e-8)
-        theta = theta + step  # ascent on the fitness
+        theta_t.grad = torch.as_tensor(es_gradient(eps, f[0], f[1], args.sigma))
+        opt.step()
+        step = theta_t.detach().numpy() - theta
+        theta = theta_t.detach().numpy().copy()
         h = {"iteration": it, "fitness_centre": fitness(centre, args.joint_weight),
              "survival_centre": float(np.mean([r["survival_mean_s"] for r in centre])),
              "joint_err_centre": float(np.mean([r["joint_err"] for r in centre])),

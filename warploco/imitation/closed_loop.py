@@ -249,6 +249,23 @@ def _row(name: str, kind: str, res: RolloutResult, dt: float, clips: list[str]) 
     }
 
 
+def clips_by_kind(lib: MotionLibrary, names: list[str]) -> dict[str, list[int]]:
+    """The library indices of ``names`` grouped by :func:`clip_kind`, in the order of ``names``."""
+    by_kind: dict[str, list[int]] = {}
+    for n in names:
+        c = lib.clip_names.index(n)
+        by_kind.setdefault(clip_kind(lib, c), []).append(c)
+    return by_kind
+
+
+def policy_row(roll, name: str, kind: str, policy: Policy, starts: np.ndarray, offset: np.ndarray, steps: int,
+               dt: float, clips: list[str]) -> dict:  # fmt: skip
+    """One row of the table: ``policy`` rolled out ``steps`` steps from ``starts`` (global library frames, with
+    the joint-angle ``offset``), survival and the errors over all steps with the state at a fall held."""
+    roll.start(starts, joint_offset=offset)
+    return _row(name, kind, roll.run(policy, steps), dt, clips)
+
+
 def measure(
     lib: MotionLibrary,
     actors: dict[str, object],
@@ -274,10 +291,7 @@ def measure(
         raise ValueError(f"--engine {engine!r}: expected 'warp' or 'mujoco'")
     dt = env_cfg.policy_dt
     steps = max(1, int(round(cfg.horizon_s / dt)))
-    by_kind: dict[str, list[int]] = {}
-    for n in names:
-        c = lib.clip_names.index(n)
-        by_kind.setdefault(clip_kind(lib, c), []).append(c)
+    by_kind = clips_by_kind(lib, names)
     if engine == "warp":
         roll = ReferenceRollout(lib, cfg.num_envs, device, env_cfg=env_cfg, goal_lookahead=cfg.goal_lookahead)
     else:
@@ -295,8 +309,7 @@ def measure(
         offset = cfg.start_noise * rng.standard_normal((cfg.num_envs, robot.NUM_JOINTS))
         kind_policies = {**policies, **{name: make(roll) for name, make in (experts or {}).items()}}
         for name, policy in kind_policies.items():
-            roll.start(starts, joint_offset=offset)
-            row = _row(name, kind, roll.run(policy, steps), dt, [lib.clip_names[c] for c in cl])
+            row = policy_row(roll, name, kind, policy, starts, offset, steps, dt, [lib.clip_names[c] for c in cl])
             row.update(engine=engine, distinct_start_frames=int(len(np.unique(starts))), start_noise=cfg.start_noise)
             rows.append(row)
             log.info("closed loop %-10s %-28s survival %.2f s, finished %.2f, joint err %.3f rad", kind, name,
