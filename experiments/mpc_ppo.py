@@ -1,0 +1,352 @@
+"""Does RL on a tracking reward lift the MPC student's plateau? (issue 17, CPU probe)
+
+Every MSE distillation of the sampling-MPC expert gives students that fall at 0.7-1.5 s (``mpc_dagger.py``,
+``mpc_privileged.py``, ``mpc_recurrent.py``); an ES probe on the last layer (``mpc_es.py``) moved survival by
++0.02-0.35 s. This probe fine-tunes the whole reference-observing student with PPO on a DeepMimic-style tracking
+reward, in C MuJoCo on the training clips, then measures it on the held-out clips:
+
+1. fit ``student_reference`` of ``mpc_privileged.py`` to a run's labels (the same fit and early stopping); it is
+   the PPO actor's mean, with a learned state-independent log std (``--init-std`` in action units);
+2. a batched tracking env (:class:`TrackingEnv`): reference state init at random frames of the training clips with
+   ``closed_loop``'s start noise, per step reward ``0.5 exp(-(e_q/0.2)^2) + 0.3 exp(-(e_ee/0.1)^2) +
+   0.2 exp(-(e_tilt/0.2)^2)`` (joint RMS [rad], mean hand/foot error [m], root tilt [rad] against the reference's
+   next frame, all in [0, 1], so staying up pays), termination at a fall (``closed_loop``'s rule), truncation at
+   the clip's end (bootstrapped);
+3. PPO (clipped surrogate, GAE, a separate critic; the first ``--critic-warmup`` iterations train the critic only,
+   so the first actor steps use a fitted value);
+4. the closed-loop table (64 envs, the same starts as ``mpc_privileged.py``'s) on the held-out and the training
+   clips: the parameter-free rows, the student before and after PPO (its mean action).
+
+    python experiments/mpc_ppo.py --motions lib.npz --run RUN --holdout NAME ... --out DIR [--time-limit-s S]
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import logging
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+log = logging.getLogger("mpc_ppo")
+
+REWARD_SCALES = {"joint": 0.2, "ee": 0.1, "tilt": 0.2}
+"""The error [rad, m, rad] at which a reward term has fallen to exp(-1)."""
+REWARD_WEIGHTS = {"joint": 0.5, "ee": 0.3, "tilt": 0.2}
+
+
+def tracking_reward(joint_err: torch.Tensor, ee_err: torch.Tensor, tilt: torch.Tensor) -> torch.Tensor:
+    """DeepMimic-style reward in [0, 1] from the per-env joint RMS [rad], mean end-effector error [m] and root tilt
+    [rad] against the reference's next frame."""
+    terms = {"joint": joint_err, "ee": ee_err, "tilt": tilt}
+    return sum(REWARD_WEIGHTS[k] * torch.exp(-(terms[k] / REWARD_SCALES[k]).square()) for k in terms)
+
+
+def gae(rewards: torch.Tensor, values: torch.Tensor, next_values: torch.Tensor, dones: torch.Tensor,
+        gamma: float, lam: float) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
+    """Generalised advantage estimates and returns. ``rewards``, ``values``, ``dones`` (T, N): step t's reward,
+    V(s_t) and whether the episode ended (fall or truncation) after step t; ``next_values`` (T, N): V(s_{t+1}) of
+    the state the step reached (0 after a fall; the truncated state's value after a truncation, so a truncation
+    bootstraps). The recursion stops at ``dones``."""
+    T = rewards.shape[0]
+    adv = torch.zeros_like(rewards)
+    last = torch.zeros_like(rewards[0])
+    for t in reversed(range(T)):
+        delta = rewards[t] + gamma * next_values[t] - values[t]
+        last = delta + gamma * lam * (1.0 - dones[t].float()) * last
+        adv[t] = last
+    return adv, adv + values
+
+
+def adapt_lr(lr: float, kl: float, desired_kl: float, lo: float = 1e-7, hi: float = 1e-3) -> float:
+    """rsl-rl's adaptive schedule: the step shrinks by 1.5 when the minibatch's KL exceeds twice the target,
+    grows by 1.5 below half of it, within ``[lo, hi]``."""
+    if kl > 2.0 * desired_kl:
+        return max(lo, lr / 1.5)
+    if 0.0 <= kl < 0.5 * desired_kl:
+        return min(hi, lr * 1.5)
+    return lr
+
+
+class Critic(nn.Module):
+    """V(s) on the student's normalised inputs (its mean / std buffers, copied)."""
+
+    def __init__(self, student, hidden=(512, 256, 128)):
+        super().__init__()
+        self.register_buffer("mean", student.mean.clone())
+        self.register_buffer("std", student.std.clone())
+        layers, d = [], student.mean.numel()
+        for h in hidden:
+            layers += [nn.Linear(d, h), nn.ELU()]
+            d = h
+        self.net = nn.Sequential(*layers, nn.Linear(d, 1))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net((x - self.mean) / self.std).squeeze(-1)
+
+
+class TrackingEnv:
+    """Batched tracking episodes in C MuJoCo on ``closed_loop.MjReferenceRollout``'s state, observation and fall
+    rule; the observation is the policy's plus ``mpc_privileged.reference_features`` of the current frame."""
+
+    def __init__(self, lib, clips: list[int], num_envs: int, env_cfg, *, start_noise: float, seed: int,
+                 min_remaining: int = 25):  # fmt: skip
+        from warploco import robot
+        from warploco.imitation import closed_loop as CL
+
+        self.lib, self.clips, self.n, self.cfg = lib, clips, num_envs, env_cfg
+        self.roll = CL.MjReferenceRollout(lib, num_envs, env_cfg=env_cfg, goal_lookahead=5)
+        self.rng = np.random.default_rng(seed)
+        self.start_noise, self.min_remaining = start_noise, min_remaining
+        self.q0 = robot.H1.default_joint_pos
+        self.num_joints = robot.NUM_JOINTS
+        self.steps = torch.zeros(num_envs, dtype=torch.int64)
+        self.roll.start(self._draw(num_envs), joint_offset=self._noise(num_envs))
+
+    def _draw(self, k: int) -> np.ndarray:
+        return self.roll.sample_starts(self.clips, self.rng, min_remaining=self.min_remaining)[:k]
+
+    def _noise(self, k: int) -> np.ndarray:
+        return self.start_noise * self.rng.standard_normal((k, self.num_joints))
+
+    def obs(self) -> torch.Tensor:
+        from mpc_privileged import reference_features
+
+        r = self.roll
+        return torch.cat([r._obs().float(), torch.as_tensor(reference_features(self.lib, r._frame.numpy()))], 1)
+
+    def step(self, action: torch.Tensor) -> dict:
+        """Apply ``action`` (N, 19) [action units]; returns the reward, ``fell`` / ``truncated`` (N,), the
+        observation reached (``obs_next``, before any reset) and the observation to act on next (``obs``: reset envs
+        start a new episode), and the lengths of the episodes that ended."""
+        from warploco.imitation.dagger import tilt_angle_sq_torch
+
+        r = self.roll
+        clip = self.cfg.control.action_clip
+        a = np.clip(np.nan_to_num(action.double().numpy(), nan=0.0), -clip, clip)
+        r.qpos, r.qvel = r.dyn.step(r.qpos, r.qvel, self.q0 + r.action_scale * a)
+        r.last_action = a
+        nxt = torch.minimum(r._frame + 1, r.last_frame[r._frame])
+        r._frame = nxt
+        self.steps += 1
+        bad = ~np.isfinite(r.qpos).all(1) | ~np.isfinite(r.qvel).all(1)
+        if bad.any():  # a blown-up env is a fall; give it a finite state so the batch's kernels go on
+            qp0, qv0 = self.lib.qpos_qvel(r._start[bad])
+            r.qpos[bad], r.qvel[bad] = qp0, qv0
+        fell = r.fallen() | torch.as_tensor(bad)
+        qp = torch.as_tensor(r.qpos, dtype=torch.float32)
+        jerr = (qp[:, 7:] - r.q_ref[nxt]).square().mean(1).sqrt()
+        eerr = (r._ee() - r.ee_ref[nxt]).norm(dim=-1).mean(1)
+        tilt = tilt_angle_sq_torch(qp[:, 3:7], r.root_quat_ref[nxt]).sqrt()
+        reward = torch.where(fell, torch.zeros(()), tracking_reward(jerr, eerr, tilt))
+        truncated = ~fell & (nxt >= r.last_frame[nxt])
+        obs_next = self.obs()
+        done = fell | truncated
+        lengths = self.steps[done].clone()
+        if done.any():
+            idx = torch.nonzero(done).squeeze(1).numpy()
+            r.start(self._draw(len(idx)), envs=idx, joint_offset=self._noise(len(idx)))
+            self.steps[done] = 0
+            obs = self.obs()
+        else:
+            obs = obs_next
+        return {"reward": reward, "fell": fell, "truncated": truncated, "obs_next": obs_next, "obs": obs,
+                "lengths": lengths, "lengths_fell": fell[done], "joint_err": jerr}  # fmt: skip
+
+
+def main(argv=None) -> None:
+    from mpc_dagger import print_short_tables
+    from mpc_privileged import add_run_arguments, fit_student, load_split, reference_features, student_policy
+
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    add_run_arguments(p)
+    p.add_argument("--envs", type=int, default=256, help="parallel training envs")
+    p.add_argument("--horizon", type=int, default=24, help="steps per env per PPO iteration")
+    p.add_argument("--iterations", type=int, default=100000, help="PPO iterations (or until --time-limit-s)")
+    p.add_argument("--time-limit-s", type=float, default=3600.0, help="stop training after this wall time")
+    p.add_argument("--critic-warmup", type=int, default=10, help="iterations that train only the critic")
+    p.add_argument("--init-std", type=float, default=0.15, help="initial action std [action units]")
+    p.add_argument("--actor-lr", type=float, default=1e-5, help="initial actor step (then adapted to --desired-kl)")
+    p.add_argument("--desired-kl", type=float, default=0.01, help="rsl-rl's adaptive step: /1.5 above 2x, *1.5 below 0.5x")
+    p.add_argument("--critic-lr", type=float, default=5e-4)
+    p.add_argument("--epochs-ppo", type=int, default=4)
+    p.add_argument("--minibatches", type=int, default=4)
+    p.add_argument("--clip", type=float, default=0.2)
+    p.add_argument("--gamma", type=float, default=0.98)
+    p.add_argument("--lam", type=float, default=0.95)
+    p.add_argument("--start-noise", type=float, default=0.02)
+    p.add_argument("--checkpoint-every", type=int, default=20)
+    p.add_argument("--resume", type=Path, default=None, help="a ppo.pt of an earlier call (actor, critic, optimisers)")
+    p.add_argument("--eval-envs", type=int, default=64)
+    p.add_argument("--eval-horizon-s", type=float, default=4.0)
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args(argv)
+    if args.envs < 1 or args.horizon < 1 or args.init_std <= 0:
+        raise SystemExit(f"--envs >= 1, --horizon >= 1, --init-std > 0 expected, got {args.envs}, {args.horizon}, "
+                         f"{args.init_std}")  # fmt: skip
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s", datefmt="%H:%M:%S")
+    logging.getLogger("warploco.imitation.closed_loop").setLevel(logging.WARNING)
+
+    from warploco.atomic import atomic_path, write_text_atomic
+    from warploco.config import EnvCfg
+    from warploco.imitation import closed_loop as CL
+
+    t0 = time.perf_counter()
+    torch.set_num_threads(2)
+    env_cfg = EnvCfg()
+    lib, obs, act, env, frames, rounds, val = load_split(args)
+    x = np.concatenate([obs, reference_features(lib, frames)], 1).astype(np.float32)
+    student, fit = fit_student(x, act.astype(np.float32), val, epochs=args.epochs, lr=args.lr, batch=512,
+                               seed=args.seed)  # fmt: skip
+    log.info("student_reference: train MSE %.4f, val MSE %.4f (epoch %d)", fit["train_mse"], fit["val_mse"],
+             fit["best_epoch"])  # fmt: skip
+    before = copy.deepcopy(student)
+    torch.manual_seed(args.seed + 7)
+    actor = student.train()
+    critic = Critic(student)
+    log_std = nn.Parameter(torch.full((act.shape[1],), math.log(args.init_std)))
+    opt_a = torch.optim.Adam([*actor.net.parameters(), log_std], lr=args.actor_lr)
+    opt_c = torch.optim.Adam(critic.parameters(), lr=args.critic_lr)
+    history, it0 = [], 0
+    if args.resume is not None:
+        ck = torch.load(args.resume, weights_only=False)
+        actor.load_state_dict(ck["actor"])
+        critic.load_state_dict(ck["critic"])
+        with torch.no_grad():
+            log_std.copy_(ck["log_std"])
+        opt_a.load_state_dict(ck["opt_a"])
+        opt_c.load_state_dict(ck["opt_c"])
+        history, it0 = ck["history"], ck["iteration"]
+        log.info("resumed %s at iteration %d", args.resume, it0)
+
+    train_clips = [c for c, n in enumerate(lib.clip_names) if n not in args.holdout]
+    tenv = TrackingEnv(lib, train_clips, args.envs, env_cfg, start_noise=args.start_noise, seed=args.seed + 11 + it0)
+    args.out.mkdir(parents=True, exist_ok=True)
+
+    def save(it: int) -> None:
+        ck = {"actor": actor.state_dict(), "critic": critic.state_dict(), "log_std": log_std.detach(),
+              "opt_a": opt_a.state_dict(), "opt_c": opt_c.state_dict(), "history": history,
+              "iteration": it, "args": {k: str(v) for k, v in vars(args).items()}}  # fmt: skip
+        with atomic_path(args.out / "ppo.pt") as tmp:
+            torch.save(ck, tmp)
+
+    actor_lr = opt_a.param_groups[0]["lr"]
+    o = tenv.obs()
+    T, N = args.horizon, args.envs
+    steps_total = sum(h["samples"] for h in history)
+    t_train = time.perf_counter()
+    it = it0
+    while it < it0 + args.iterations and time.perf_counter() - t_train < args.time_limit_s:
+        ti = time.perf_counter()
+        buf = {k: [] for k in ("obs", "act", "mu", "logp", "val", "rew", "next_val", "done")}
+        ended, ended_fell, jerrs = [], [], []
+        with torch.no_grad():
+            for _ in range(T):
+                mu = actor(o)
+                std = log_std.exp()
+                a = mu + std * torch.randn_like(mu)
+                logp = torch.distributions.Normal(mu, std).log_prob(a).sum(-1)
+                v = critic(o)
+                s = tenv.step(a)
+                nv = torch.where(s["fell"], torch.zeros(()), critic(s["obs_next"]))
+                for k, val_ in (("obs", o), ("act", a), ("mu", mu), ("logp", logp), ("val", v), ("rew", s["reward"]),
+                                ("next_val", nv), ("done", s["fell"] | s["truncated"])):  # fmt: skip
+                    buf[k].append(val_)
+                ended += s["lengths"].tolist()
+                ended_fell += s["lengths_fell"].tolist()
+                jerrs.append(s["joint_err"].mean().item())
+                o = s["obs"]
+        B = {k: torch.stack(v) for k, v in buf.items()}
+        adv, ret = gae(B["rew"], B["val"], B["next_val"], B["done"], args.gamma, args.lam)
+        flat = {k: v.reshape(T * N, *v.shape[2:]) for k, v in B.items()}
+        adv_f, ret_f = adv.reshape(-1), ret.reshape(-1)
+        adv_f = (adv_f - adv_f.mean()) / (adv_f.std() + 1e-8)
+        train_actor = it >= args.critic_warmup
+        std_old = log_std.detach().exp().clone()
+        kls, clipfrac, vloss = [], [], []
+        for _ in range(args.epochs_ppo):
+            perm = torch.randperm(T * N)
+            for mb in perm.chunk(args.minibatches):
+                ob = flat["obs"][mb]
+                v = critic(ob)
+                lv = (v - ret_f[mb]).square().mean()
+                opt_c.zero_grad()
+                lv.backward()
+                nn.utils.clip_grad_norm_(critic.parameters(), 1.0)
+                opt_c.step()
+                vloss.append(lv.item())
+                if not train_actor:
+                    continue
+                mu = actor(ob)
+                dist = torch.distributions.Normal(mu, log_std.exp())
+                logp = dist.log_prob(flat["act"][mb]).sum(-1)
+                ratio = (logp - flat["logp"][mb]).exp()
+                a_mb = adv_f[mb]
+                la = -torch.min(ratio * a_mb, ratio.clamp(1 - args.clip, 1 + args.clip) * a_mb).mean()
+                opt_a.zero_grad()
+                la.backward()
+                nn.utils.clip_grad_norm_([*actor.net.parameters(), log_std], 1.0)
+                opt_a.step()
+                with torch.no_grad():  # analytic KL(old || new) of the diagonal Gaussians, rsl-rl's schedule
+                    s_old, s_new = std_old, log_std.exp()
+                    kl = (torch.log(s_new / s_old) + (s_old.square() + (flat["mu"][mb] - mu).square())
+                          / (2 * s_new.square()) - 0.5).sum(-1).mean()  # fmt: skip
+                    kls.append(float(kl))
+                    actor_lr = adapt_lr(actor_lr, kls[-1], args.desired_kl)
+                    for g in opt_a.param_groups:
+                        g["lr"] = actor_lr
+                    clipfrac.append(float(((ratio - 1).abs() > args.clip).float().mean()))
+        steps_total += T * N
+        h = {"iteration": it, "samples": T * N, "samples_total": steps_total,
+             "reward_mean": float(B["rew"].mean()), "episodes_ended": len(ended),
+             "episode_len_s": float(np.mean(ended)) * env_cfg.policy_dt if ended else math.nan,
+             "fall_frac": float(np.mean(ended_fell)) if ended_fell else math.nan,
+             "joint_err": float(np.mean(jerrs)), "value_loss": float(np.mean(vloss)),
+             "kl": float(np.mean(kls)) if kls else 0.0, "clip_frac": float(np.mean(clipfrac)) if clipfrac else 0.0,
+             "std": float(log_std.exp().mean()), "actor_lr": actor_lr, "actor_trained": train_actor,
+             "wall_s": time.perf_counter() - ti}  # fmt: skip
+        history.append(h)
+        log.info("it %4d: %7d samples, reward %.3f, %3d episodes ended (%.2f s, %.0f %% falls), joint %.3f, "
+                 "V loss %.4f, kl %.4f, clip %.2f, std %.3f, lr %.1e, %.1f s", it, steps_total, h["reward_mean"],
+                 h["episodes_ended"], h["episode_len_s"], 100 * h["fall_frac"], h["joint_err"], h["value_loss"],
+                 h["kl"], h["clip_frac"], h["std"], actor_lr, h["wall_s"])  # fmt: skip
+        it += 1
+        if it % args.checkpoint_every == 0:
+            save(it)
+    save(it)
+    actor.eval()
+
+    cfg = CL.ClosedLoopCfg(num_envs=args.eval_envs, horizon_s=args.eval_horizon_s, seed=args.seed + 1000)
+    experts = {"student_reference": student_policy(before, lib, reference=True),
+               "student_reference_ppo": student_policy(actor, lib, reference=True)}  # fmt: skip
+    tables = {}
+    if args.eval_envs > 0:
+        for split, clips in (("heldout", list(args.holdout)), ("train", [lib.clip_names[c] for c in train_clips])):
+            tables[split] = CL.measure(lib, {}, cfg, clips=clips, engine="mujoco", env_cfg=env_cfg, experts=experts)
+            print(CL.format_table(tables[split], title=f"C MuJoCo, {split} clips"))
+    report = {
+        "fit": fit,
+        "history": history,
+        "tables": tables,
+        "labels": len(obs),
+        "samples_total": steps_total,
+        "wall_s": time.perf_counter() - t0,
+        "reward": {"scales": REWARD_SCALES, "weights": REWARD_WEIGHTS},
+        "meta": {"script": "experiments/mpc_ppo.py", "args": {k: str(v) for k, v in vars(args).items()}},
+    }
+    write_text_atomic(args.out / "mpc_ppo.json", json.dumps(report, indent=1, default=float))
+    if tables:
+        print_short_tables(tables, policy_width=24)
+
+
+if __name__ == "__main__":
+    main()
