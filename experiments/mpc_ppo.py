@@ -99,7 +99,7 @@ class TrackingEnv:
     rule; the observation is the policy's plus ``mpc_privileged.reference_features`` of the current frame."""
 
     def __init__(self, lib, clips: list[int], num_envs: int, env_cfg, *, start_noise: float, seed: int,
-                 min_remaining: int = 25):  # fmt: skip
+                 min_remaining: int = 25, balance_kinds: bool = False):  # fmt: skip
         from warploco import robot
         from warploco.imitation import closed_loop as CL
 
@@ -107,13 +107,21 @@ class TrackingEnv:
         self.roll = CL.MjReferenceRollout(lib, num_envs, env_cfg=env_cfg, goal_lookahead=5)
         self.rng = np.random.default_rng(seed)
         self.start_noise, self.min_remaining = start_noise, min_remaining
+        groups: dict[str, list[int]] = {}
+        for c in clips:
+            groups.setdefault(CL.clip_kind(lib, c), []).append(c)
+        self.groups = list(groups.values()) if balance_kinds else [clips]
         self.q0 = robot.H1.default_joint_pos
         self.num_joints = robot.NUM_JOINTS
         self.steps = torch.zeros(num_envs, dtype=torch.int64)
         self.roll.start(self._draw(num_envs), joint_offset=self._noise(num_envs))
 
     def _draw(self, k: int) -> np.ndarray:
-        return self.roll.sample_starts(self.clips, self.rng, min_remaining=self.min_remaining)[:k]
+        """``k`` start frames: uniform over the frames of the clips, or (``balance_kinds``) over those of a clip kind
+        drawn uniformly per env."""
+        draws = [self.roll.sample_starts(g, self.rng, min_remaining=self.min_remaining)[:k] for g in self.groups]
+        pick = self.rng.integers(0, len(draws), size=k)
+        return np.stack(draws)[pick, np.arange(k)]
 
     def _noise(self, k: int) -> np.ndarray:
         return self.start_noise * self.rng.standard_normal((k, self.num_joints))
@@ -184,6 +192,8 @@ def main(argv=None) -> None:
     p.add_argument("--gamma", type=float, default=0.98)
     p.add_argument("--lam", type=float, default=0.95)
     p.add_argument("--start-noise", type=float, default=0.02)
+    p.add_argument("--balance-kinds", action="store_true",
+                   help="start each episode on a clip kind drawn uniformly (default: uniform over all frames)")
     p.add_argument("--checkpoint-every", type=int, default=20)
     p.add_argument("--resume", type=Path, default=None, help="a ppo.pt of an earlier call (actor, critic, optimisers)")
     p.add_argument("--eval-envs", type=int, default=64)
@@ -229,7 +239,8 @@ def main(argv=None) -> None:
         log.info("resumed %s at iteration %d", args.resume, it0)
 
     train_clips = [c for c, n in enumerate(lib.clip_names) if n not in args.holdout]
-    tenv = TrackingEnv(lib, train_clips, args.envs, env_cfg, start_noise=args.start_noise, seed=args.seed + 11 + it0)
+    tenv = TrackingEnv(lib, train_clips, args.envs, env_cfg, start_noise=args.start_noise, seed=args.seed + 11 + it0,
+                       balance_kinds=args.balance_kinds)  # fmt: skip
     args.out.mkdir(parents=True, exist_ok=True)
 
     def save(it: int) -> None:

@@ -243,3 +243,44 @@ def test_es_gradient_points_up_a_linear_fitness():
         g = ES.es_gradient(eps, f_plus, f_minus, sigma)
         cos = g @ (sign * c) / np.linalg.norm(g) / np.linalg.norm(c)
         assert cos > 0.9, cos
+
+
+def test_tracking_ppo_gae_bootstraps_truncations_not_falls():
+    """``experiments/mpc_ppo.py``: GAE equals a hand-written loop; a truncated step keeps the value of the state it
+    reached, a fall gets none; the reward is in [0, 1], 1 only at zero error; the adaptive step follows rsl-rl."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+    import mpc_ppo as PPO
+
+    g = torch.Generator().manual_seed(0)
+    T, N, gamma, lam = 6, 3, 0.9, 0.8
+    rew, val = torch.rand(T, N, generator=g), torch.rand(T, N, generator=g)
+    nxt = torch.cat([val[1:], torch.rand(1, N, generator=g)])
+    done = torch.zeros(T, N, dtype=torch.bool)
+    done[2, 0] = True  # env 0 falls after step 2: no value after it
+    nxt[2, 0] = 0.0
+    done[3, 1] = True  # env 1 is truncated after step 3: the reached state's value (0.7) bootstraps
+    nxt[3, 1] = 0.7
+    adv, ret = PPO.gae(rew, val, nxt, done, gamma, lam)
+    ref = torch.zeros(T, N)
+    for n in range(N):
+        a = 0.0
+        for t in reversed(range(T)):
+            a = rew[t, n] + gamma * nxt[t, n] - val[t, n] + (0.0 if done[t, n] else gamma * lam * a)
+            ref[t, n] = a
+    torch.testing.assert_close(adv, ref)
+    torch.testing.assert_close(ret, adv + val)
+    assert float(adv[3, 1]) == pytest.approx(float(rew[3, 1] + gamma * 0.7 - val[3, 1]))
+    assert float(adv[2, 0]) == pytest.approx(float(rew[2, 0] - val[2, 0]))
+
+    z = torch.zeros(4)
+    assert torch.allclose(PPO.tracking_reward(z, z, z), torch.ones(4))
+    r = PPO.tracking_reward(torch.tensor([0.1, 0.3, 0.5]), torch.tensor([0.05, 0.1, 0.2]), torch.tensor([0.1, 0.3, 0.5]))
+    assert (r > 0).all() and (r < 1).all() and (r.diff() < 0).all()  # larger errors pay less
+
+    assert PPO.adapt_lr(1e-4, 0.05, 0.01) == pytest.approx(1e-4 / 1.5)
+    assert PPO.adapt_lr(1e-4, 0.001, 0.01) == pytest.approx(1.5e-4)
+    assert PPO.adapt_lr(1e-4, 0.01, 0.01) == 1e-4
+    assert PPO.adapt_lr(1e-3, 0.0, 0.01) == 1e-3  # clamped
