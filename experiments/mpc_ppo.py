@@ -99,14 +99,14 @@ class TrackingEnv:
     rule; the observation is the policy's plus ``mpc_privileged.reference_features`` of the current frame."""
 
     def __init__(self, lib, clips: list[int], num_envs: int, env_cfg, *, start_noise: float, seed: int,
-                 min_remaining: int = 25, balance_kinds: bool = False):  # fmt: skip
+                 min_remaining: int = 25, balance_kinds: bool = False, reference: bool = True):  # fmt: skip
         from warploco import robot
         from warploco.imitation import closed_loop as CL
 
         self.lib, self.clips, self.n, self.cfg = lib, clips, num_envs, env_cfg
         self.roll = CL.MjReferenceRollout(lib, num_envs, env_cfg=env_cfg, goal_lookahead=5)
         self.rng = np.random.default_rng(seed)
-        self.start_noise, self.min_remaining = start_noise, min_remaining
+        self.start_noise, self.min_remaining, self.reference = start_noise, min_remaining, reference
         groups: dict[str, list[int]] = {}
         for c in clips:
             groups.setdefault(CL.clip_kind(lib, c), []).append(c)
@@ -130,6 +130,8 @@ class TrackingEnv:
         from mpc_privileged import reference_features
 
         r = self.roll
+        if not self.reference:
+            return r._obs().float()
         return torch.cat([r._obs().float(), torch.as_tensor(reference_features(self.lib, r._frame.numpy()))], 1)
 
     def step(self, action: torch.Tensor) -> dict:
@@ -171,6 +173,33 @@ class TrackingEnv:
                 "lengths": lengths, "lengths_fell": fell[done], "joint_err": jerr}  # fmt: skip
 
 
+def export_actor(student, template: Path, path: Path, obs: torch.Tensor, env_cfg, meta: dict) -> None:
+    """Write a goal-observation student as an actor file (``warploco.actor.save_actor``; the architecture and policy
+    config of the actor file ``template``), checking that the file's actor acts as the student on ``obs``."""
+    from warploco.actor import act, load_actor, policy_cfg_of, save_actor
+
+    actor, ckpt = load_actor(template)
+    lin_s = [m for m in student.net if isinstance(m, nn.Linear)]
+    lin_a = [m for m in actor.mlp if isinstance(m, nn.Linear)]
+    if [m.weight.shape for m in lin_s] != [m.weight.shape for m in lin_a]:
+        raise ValueError(f"export_actor: the student's layers {[tuple(m.weight.shape) for m in lin_s]} differ from "
+                         f"{template}'s {[tuple(m.weight.shape) for m in lin_a]}")  # fmt: skip
+    norm = actor.obs_normalizer
+    with torch.no_grad():
+        for a, b in zip(lin_a, lin_s, strict=True):
+            a.weight.copy_(b.weight)
+            a.bias.copy_(b.bias)
+        # rsl-rl's EmpiricalNormalization divides by std + eps; the student by std (floored at >= eps)
+        norm._mean.copy_(student.mean.view_as(norm._mean))
+        norm._std.copy_((student.std - norm.eps).view_as(norm._std))
+        norm._var.copy_(norm._std.square())
+        gap = float((act(actor.eval(), obs) - student(obs)).abs().max())
+    if not gap < 1e-4:
+        raise RuntimeError(f"export_actor: the exported actor differs from the student by {gap:.2e}")
+    save_actor(path, actor, policy_cfg=policy_cfg_of(ckpt), env_cfg=env_cfg, meta=meta)
+    log.info("wrote %s (max action gap to the student %.1e)", path, gap)
+
+
 def main(argv=None) -> None:
     from mpc_dagger import print_short_tables
     from mpc_privileged import add_run_arguments, fit_student, load_split, reference_features, student_policy
@@ -192,6 +221,9 @@ def main(argv=None) -> None:
     p.add_argument("--gamma", type=float, default=0.98)
     p.add_argument("--lam", type=float, default=0.95)
     p.add_argument("--start-noise", type=float, default=0.02)
+    p.add_argument("--observation", choices=("reference", "goal"), default="reference",
+                   help="the student's inputs: the policy observation + reference features, or the policy observation "
+                        "only (goal; then also written as an actor file, actor_ppo.pt, that warploco train --init loads)")
     p.add_argument("--balance-kinds", action="store_true",
                    help="start each episode on a clip kind drawn uniformly (default: uniform over all frames)")
     p.add_argument("--checkpoint-every", type=int, default=20)
@@ -214,10 +246,12 @@ def main(argv=None) -> None:
     torch.set_num_threads(2)
     env_cfg = EnvCfg()
     lib, obs, act, env, frames, rounds, val = load_split(args)
-    x = np.concatenate([obs, reference_features(lib, frames)], 1).astype(np.float32)
+    reference = args.observation == "reference"
+    x = (np.concatenate([obs, reference_features(lib, frames)], 1) if reference else obs).astype(np.float32)
     student, fit = fit_student(x, act.astype(np.float32), val, epochs=args.epochs, lr=args.lr, batch=512,
                                seed=args.seed)  # fmt: skip
-    log.info("student_reference: train MSE %.4f, val MSE %.4f (epoch %d)", fit["train_mse"], fit["val_mse"],
+    name = f"student_{args.observation}"
+    log.info(f"{name}: train MSE %.4f, val MSE %.4f (epoch %d)", fit["train_mse"], fit["val_mse"],
              fit["best_epoch"])  # fmt: skip
     before = copy.deepcopy(student)
     torch.manual_seed(args.seed + 7)
@@ -240,7 +274,7 @@ def main(argv=None) -> None:
 
     train_clips = [c for c, n in enumerate(lib.clip_names) if n not in args.holdout]
     tenv = TrackingEnv(lib, train_clips, args.envs, env_cfg, start_noise=args.start_noise, seed=args.seed + 11 + it0,
-                       balance_kinds=args.balance_kinds)  # fmt: skip
+                       balance_kinds=args.balance_kinds, reference=reference)  # fmt: skip
     args.out.mkdir(parents=True, exist_ok=True)
 
     def save(it: int) -> None:
@@ -323,7 +357,7 @@ def main(argv=None) -> None:
              "fall_frac": float(np.mean(ended_fell)) if ended_fell else math.nan,
              "joint_err": float(np.mean(jerrs)), "value_loss": float(np.mean(vloss)),
              "kl": float(np.mean(kls)) if kls else 0.0, "clip_frac": float(np.mean(clipfrac)) if clipfrac else 0.0,
-             "std": float(log_std.exp().mean()), "actor_lr": actor_lr, "actor_trained": train_actor,
+             "std": float(log_std.detach().exp().mean()), "actor_lr": actor_lr, "actor_trained": train_actor,
              "wall_s": time.perf_counter() - ti}  # fmt: skip
         history.append(h)
         log.info("it %4d: %7d samples, reward %.3f, %3d episodes ended (%.2f s, %.0f %% falls), joint %.3f, "
@@ -337,8 +371,12 @@ def main(argv=None) -> None:
     actor.eval()
 
     cfg = CL.ClosedLoopCfg(num_envs=args.eval_envs, horizon_s=args.eval_horizon_s, seed=args.seed + 1000)
-    experts = {"student_reference": student_policy(before, lib, reference=True),
-               "student_reference_ppo": student_policy(actor, lib, reference=True)}  # fmt: skip
+    experts = {name: student_policy(before, lib, reference=reference),
+               f"{name}_ppo": student_policy(actor, lib, reference=reference)}  # fmt: skip
+    if not reference:
+        export_actor(actor, args.run / "actor_mpc_dagger.pt", args.out / "actor_ppo.pt", tenv.obs(), env_cfg,
+                     meta={"script": "experiments/mpc_ppo.py", "samples": steps_total,
+                           "args": {k: str(v) for k, v in vars(args).items()}})  # fmt: skip
     tables = {}
     if args.eval_envs > 0:
         for split, clips in (("heldout", list(args.holdout)), ("train", [lib.clip_names[c] for c in train_clips])):
