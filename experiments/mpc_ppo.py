@@ -213,7 +213,9 @@ def main(argv=None) -> None:
     p.add_argument("--critic-warmup", type=int, default=10, help="iterations that train only the critic")
     p.add_argument("--init-std", type=float, default=0.15, help="initial action std [action units]")
     p.add_argument("--actor-lr", type=float, default=1e-5, help="initial actor step (then adapted to --desired-kl)")
-    p.add_argument("--desired-kl", type=float, default=0.01, help="rsl-rl's adaptive step: /1.5 above 2x, *1.5 below 0.5x")
+    p.add_argument(
+        "--desired-kl", type=float, default=0.01, help="rsl-rl's adaptive step: /1.5 above 2x, *1.5 below 0.5x"
+    )
     p.add_argument("--critic-lr", type=float, default=5e-4)
     p.add_argument("--epochs-ppo", type=int, default=4)
     p.add_argument("--minibatches", type=int, default=4)
@@ -221,11 +223,18 @@ def main(argv=None) -> None:
     p.add_argument("--gamma", type=float, default=0.98)
     p.add_argument("--lam", type=float, default=0.95)
     p.add_argument("--start-noise", type=float, default=0.02)
-    p.add_argument("--observation", choices=("reference", "goal"), default="reference",
-                   help="the student's inputs: the policy observation + reference features, or the policy observation "
-                        "only (goal; then also written as an actor file, actor_ppo.pt, that warploco train --init loads)")
-    p.add_argument("--balance-kinds", action="store_true",
-                   help="start each episode on a clip kind drawn uniformly (default: uniform over all frames)")
+    p.add_argument(
+        "--observation",
+        choices=("reference", "goal"),
+        default="reference",
+        help="the student's inputs: the policy observation + reference features, or the policy observation "
+        "only (goal; then also written as an actor file, actor_ppo.pt, that warploco train --init loads)",
+    )
+    p.add_argument(
+        "--balance-kinds",
+        action="store_true",
+        help="start each episode on a clip kind drawn uniformly (default: uniform over all frames)",
+    )
     p.add_argument("--checkpoint-every", type=int, default=20)
     p.add_argument("--resume", type=Path, default=None, help="a ppo.pt of an earlier call (actor, critic, optimisers)")
     p.add_argument("--eval-envs", type=int, default=64)

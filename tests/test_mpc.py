@@ -277,7 +277,9 @@ def test_tracking_ppo_gae_bootstraps_truncations_not_falls():
 
     z = torch.zeros(4)
     assert torch.allclose(PPO.tracking_reward(z, z, z), torch.ones(4))
-    r = PPO.tracking_reward(torch.tensor([0.1, 0.3, 0.5]), torch.tensor([0.05, 0.1, 0.2]), torch.tensor([0.1, 0.3, 0.5]))
+    r = PPO.tracking_reward(
+        torch.tensor([0.1, 0.3, 0.5]), torch.tensor([0.05, 0.1, 0.2]), torch.tensor([0.1, 0.3, 0.5])
+    )
     assert (r > 0).all() and (r < 1).all() and (r.diff() < 0).all()  # larger errors pay less
 
     assert PPO.adapt_lr(1e-4, 0.05, 0.01) == pytest.approx(1e-4 / 1.5)
