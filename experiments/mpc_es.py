@@ -82,6 +82,32 @@ class Evaluator:
                 for kind, (s, offset) in starts.items()]  # fmt: skip
 
 
+def add_table_arguments(p: argparse.ArgumentParser) -> None:
+    """The closed-loop table's arguments of the student-tuning probes (this script's and ``mpc_ppo.py``'s)."""
+    p.add_argument("--eval-envs", type=int, default=64)
+    p.add_argument("--eval-horizon-s", type=float, default=4.0)
+    p.add_argument("--seed", type=int, default=0)
+
+
+def start_logging() -> None:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s", datefmt="%H:%M:%S")
+    logging.getLogger("warploco.imitation.closed_loop").setLevel(logging.WARNING)
+
+
+def split_tables(lib, args, train_clips: list[str], env_cfg, experts: dict) -> dict:
+    """``closed_loop.measure`` tables (C MuJoCo, ``add_table_arguments``' envs, horizon and seed + 1000, the starts
+    of ``mpc_privileged.py``'s table) of ``experts`` on ``args.holdout`` (``heldout``) and ``train_clips``
+    (``train``), each printed."""
+    from warploco.imitation import closed_loop as CL
+
+    cfg = CL.ClosedLoopCfg(num_envs=args.eval_envs, horizon_s=args.eval_horizon_s, seed=args.seed + 1000)
+    tables = {}
+    for split, clips in (("heldout", list(args.holdout)), ("train", train_clips)):
+        tables[split] = CL.measure(lib, {}, cfg, clips=clips, engine="mujoco", env_cfg=env_cfg, experts=experts)
+        print(CL.format_table(tables[split], title=f"C MuJoCo, {split} clips"))
+    return tables
+
+
 def main(argv=None) -> None:
     from mpc_dagger import print_short_tables
     from mpc_privileged import add_run_arguments, fit_student, load_split, reference_features, student_policy
@@ -95,19 +121,15 @@ def main(argv=None) -> None:
     p.add_argument("--envs", type=int, default=16, help="envs per clip kind of one fitness rollout")
     p.add_argument("--horizon-s", type=float, default=3.0, help="horizon of one fitness rollout")
     p.add_argument("--joint-weight", type=float, default=1.0, help="fitness: survival [s] - this x joint err")
-    p.add_argument("--eval-envs", type=int, default=64)
-    p.add_argument("--eval-horizon-s", type=float, default=4.0)
-    p.add_argument("--seed", type=int, default=0)
+    add_table_arguments(p)
     args = p.parse_args(argv)
     if args.iterations < 0 or args.pairs < 1 or args.sigma <= 0:
         raise SystemExit(f"--iterations >= 0, --pairs >= 1, --sigma > 0 expected, got {args.iterations}, "
                          f"{args.pairs}, {args.sigma}")  # fmt: skip
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s", datefmt="%H:%M:%S")
-    logging.getLogger("warploco.imitation.closed_loop").setLevel(logging.WARNING)
+    start_logging()
 
     from warploco.atomic import write_text_atomic
     from warploco.config import EnvCfg
-    from warploco.imitation import closed_loop as CL
 
     t0 = time.perf_counter()
     env_cfg = EnvCfg()
@@ -164,13 +186,9 @@ def main(argv=None) -> None:
                  h["wall_s"])  # fmt: skip
     set_theta(student, theta)
 
-    cfg = CL.ClosedLoopCfg(num_envs=args.eval_envs, horizon_s=args.eval_horizon_s, seed=args.seed + 1000)
     experts = {"student_reference": student_policy(before, lib, reference=True),
                "student_reference_es": student_policy(student, lib, reference=True)}  # fmt: skip
-    tables = {}
-    for split, clips in (("heldout", list(args.holdout)), ("train", train_clips)):
-        tables[split] = CL.measure(lib, {}, cfg, clips=clips, engine="mujoco", env_cfg=env_cfg, experts=experts)
-        print(CL.format_table(tables[split], title=f"C MuJoCo, {split} clips"))
+    tables = split_tables(lib, args, train_clips, env_cfg, experts)
     report = {
         "fit": fit,
         "history": history,

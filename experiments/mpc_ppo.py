@@ -202,6 +202,7 @@ def export_actor(student, template: Path, path: Path, obs: torch.Tensor, env_cfg
 
 def main(argv=None) -> None:
     from mpc_dagger import print_short_tables
+    from mpc_es import add_table_arguments, split_tables, start_logging
     from mpc_privileged import add_run_arguments, fit_student, load_split, reference_features, student_policy
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -237,19 +238,15 @@ def main(argv=None) -> None:
     )
     p.add_argument("--checkpoint-every", type=int, default=20)
     p.add_argument("--resume", type=Path, default=None, help="a ppo.pt of an earlier call (actor, critic, optimisers)")
-    p.add_argument("--eval-envs", type=int, default=64)
-    p.add_argument("--eval-horizon-s", type=float, default=4.0)
-    p.add_argument("--seed", type=int, default=0)
+    add_table_arguments(p)
     args = p.parse_args(argv)
     if args.envs < 1 or args.horizon < 1 or args.init_std <= 0:
         raise SystemExit(f"--envs >= 1, --horizon >= 1, --init-std > 0 expected, got {args.envs}, {args.horizon}, "
                          f"{args.init_std}")  # fmt: skip
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s", datefmt="%H:%M:%S")
-    logging.getLogger("warploco.imitation.closed_loop").setLevel(logging.WARNING)
+    start_logging()
 
     from warploco.atomic import atomic_path, write_text_atomic
     from warploco.config import EnvCfg
-    from warploco.imitation import closed_loop as CL
 
     t0 = time.perf_counter()
     torch.set_num_threads(2)
@@ -379,7 +376,6 @@ def main(argv=None) -> None:
     save(it)
     actor.eval()
 
-    cfg = CL.ClosedLoopCfg(num_envs=args.eval_envs, horizon_s=args.eval_horizon_s, seed=args.seed + 1000)
     experts = {name: student_policy(before, lib, reference=reference),
                f"{name}_ppo": student_policy(actor, lib, reference=reference)}  # fmt: skip
     if not reference:
@@ -388,9 +384,7 @@ def main(argv=None) -> None:
                            "args": {k: str(v) for k, v in vars(args).items()}})  # fmt: skip
     tables = {}
     if args.eval_envs > 0:
-        for split, clips in (("heldout", list(args.holdout)), ("train", [lib.clip_names[c] for c in train_clips])):
-            tables[split] = CL.measure(lib, {}, cfg, clips=clips, engine="mujoco", env_cfg=env_cfg, experts=experts)
-            print(CL.format_table(tables[split], title=f"C MuJoCo, {split} clips"))
+        tables = split_tables(lib, args, [lib.clip_names[c] for c in train_clips], env_cfg, experts)
     report = {
         "fit": fit,
         "history": history,
