@@ -77,21 +77,14 @@ def adapt_lr(lr: float, kl: float, desired_kl: float, lo: float = 1e-7, hi: floa
     return lr
 
 
-class Critic(nn.Module):
-    """V(s) on the student's normalised inputs (its mean / std buffers, copied)."""
+def make_critic(student, hidden=(512, 256, 128)):
+    """V(s): a one-output ``mpc_privileged.Student`` on the student's normalised inputs (its mean / std, copied)."""
+    from mpc_privileged import Student
 
-    def __init__(self, student, hidden=(512, 256, 128)):
-        super().__init__()
-        self.register_buffer("mean", student.mean.clone())
-        self.register_buffer("std", student.std.clone())
-        layers, d = [], student.mean.numel()
-        for h in hidden:
-            layers += [nn.Linear(d, h), nn.ELU()]
-            d = h
-        self.net = nn.Sequential(*layers, nn.Linear(d, 1))
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.net((x - self.mean) / self.std).squeeze(-1)
+    critic = Student(torch.zeros(1, student.mean.numel()), hidden=hidden, out=1)
+    critic.mean.copy_(student.mean)
+    critic.std.copy_(student.std)
+    return critic
 
 
 class TrackingEnv:
@@ -103,14 +96,12 @@ class TrackingEnv:
         from warploco import robot
         from warploco.imitation import closed_loop as CL
 
-        self.lib, self.clips, self.n, self.cfg = lib, clips, num_envs, env_cfg
+        self.lib, self.cfg = lib, env_cfg
         self.roll = CL.MjReferenceRollout(lib, num_envs, env_cfg=env_cfg, goal_lookahead=5)
         self.rng = np.random.default_rng(seed)
         self.start_noise, self.min_remaining, self.reference = start_noise, min_remaining, reference
-        groups: dict[str, list[int]] = {}
-        for c in clips:
-            groups.setdefault(CL.clip_kind(lib, c), []).append(c)
-        self.groups = list(groups.values()) if balance_kinds else [clips]
+        by_kind = CL.clips_by_kind(lib, [lib.clip_names[c] for c in clips])
+        self.groups = list(by_kind.values()) if balance_kinds else [clips]
         self.q0 = robot.H1.default_joint_pos
         self.num_joints = robot.NUM_JOINTS
         self.steps = torch.zeros(num_envs, dtype=torch.int64)
@@ -126,13 +117,14 @@ class TrackingEnv:
     def _noise(self, k: int) -> np.ndarray:
         return self.start_noise * self.rng.standard_normal((k, self.num_joints))
 
-    def obs(self) -> torch.Tensor:
+    def obs(self, ee: torch.Tensor | None = None) -> torch.Tensor:
+        """The student's input; ``ee``: the current state's end effectors when already computed."""
         from mpc_privileged import reference_features
 
         r = self.roll
         if not self.reference:
-            return r._obs().float()
-        return torch.cat([r._obs().float(), torch.as_tensor(reference_features(self.lib, r._frame.numpy()))], 1)
+            return r._obs(ee).float()
+        return torch.cat([r._obs(ee).float(), torch.as_tensor(reference_features(self.lib, r._frame.numpy()))], 1)
 
     def step(self, action: torch.Tensor) -> dict:
         """Apply ``action`` (N, 19) [action units]; returns the reward, ``fell`` / ``truncated`` (N,), the
@@ -155,11 +147,12 @@ class TrackingEnv:
         fell = r.fallen() | torch.as_tensor(bad)
         qp = torch.as_tensor(r.qpos, dtype=torch.float32)
         jerr = (qp[:, 7:] - r.q_ref[nxt]).square().mean(1).sqrt()
-        eerr = (r._ee() - r.ee_ref[nxt]).norm(dim=-1).mean(1)
+        ee = r._ee()
+        eerr = (ee - r.ee_ref[nxt]).norm(dim=-1).mean(1)
         tilt = tilt_angle_sq_torch(qp[:, 3:7], r.root_quat_ref[nxt]).sqrt()
         reward = torch.where(fell, torch.zeros(()), tracking_reward(jerr, eerr, tilt))
         truncated = ~fell & (nxt >= r.last_frame[nxt])
-        obs_next = self.obs()
+        obs_next = self.obs(ee)
         done = fell | truncated
         lengths = self.steps[done].clone()
         if done.any():
@@ -262,7 +255,7 @@ def main(argv=None) -> None:
     before = copy.deepcopy(student)
     torch.manual_seed(args.seed + 7)
     actor = student.train()
-    critic = Critic(student)
+    critic = make_critic(student)
     log_std = nn.Parameter(torch.full((act.shape[1],), math.log(args.init_std)))
     opt_a = torch.optim.Adam([*actor.net.parameters(), log_std], lr=args.actor_lr)
     opt_c = torch.optim.Adam(critic.parameters(), lr=args.critic_lr)
@@ -306,9 +299,9 @@ def main(argv=None) -> None:
                 std = log_std.exp()
                 a = mu + std * torch.randn_like(mu)
                 logp = torch.distributions.Normal(mu, std).log_prob(a).sum(-1)
-                v = critic(o)
+                v = critic(o).squeeze(-1)
                 s = tenv.step(a)
-                nv = torch.where(s["fell"], torch.zeros(()), critic(s["obs_next"]))
+                nv = torch.where(s["fell"], torch.zeros(()), critic(s["obs_next"]).squeeze(-1))
                 for k, val_ in (("obs", o), ("act", a), ("mu", mu), ("logp", logp), ("val", v), ("rew", s["reward"]),
                                 ("next_val", nv), ("done", s["fell"] | s["truncated"])):  # fmt: skip
                     buf[k].append(val_)
@@ -328,7 +321,7 @@ def main(argv=None) -> None:
             perm = torch.randperm(T * N)
             for mb in perm.chunk(args.minibatches):
                 ob = flat["obs"][mb]
-                v = critic(ob)
+                v = critic(ob).squeeze(-1)
                 lv = (v - ret_f[mb]).square().mean()
                 opt_c.zero_grad()
                 lv.backward()

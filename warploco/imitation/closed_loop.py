@@ -179,8 +179,10 @@ class MjReferenceRollout:
         with torch.no_grad():
             return self.fk(torch.zeros(len(q), 3), tq / tq.norm(dim=1, keepdim=True), q[:, 7:])
 
-    def _obs(self) -> torch.Tensor:
-        obs = P.observe(self.qpos, self.qvel, self.last_action, self.goals[self._frame.numpy()], self._ee().numpy(),
+    def _obs(self, ee: torch.Tensor | None = None) -> torch.Tensor:
+        """The policy observation of every env; ``ee``: :meth:`_ee` of the current state when already computed."""
+        ee = self._ee() if ee is None else ee
+        obs = P.observe(self.qpos, self.qvel, self.last_action, self.goals[self._frame.numpy()], ee.numpy(),
                         self.env_cfg.observations)  # fmt: skip
         return torch.as_tensor(obs)
 
@@ -203,8 +205,9 @@ class MjReferenceRollout:
         jerr, eerr, rerr = (torch.full((steps, n), float("nan")) for _ in range(3))
         held = torch.zeros(3, n)
         q0 = robot.H1.default_joint_pos
+        ee = None  # the end effectors of the current state, once computed for the errors (one FK per step)
         for k in range(steps):
-            action = policy(self._obs()).double().numpy()
+            action = policy(self._obs(ee)).double().numpy()
             action = np.clip(np.nan_to_num(action, nan=0.0), -clip, clip)
             self.qpos, self.qvel = self.dyn.step(self.qpos, self.qvel, q0 + self.action_scale * action)
             self.last_action = action
@@ -212,9 +215,10 @@ class MjReferenceRollout:
             nxt = torch.minimum(self._frame + 1, self.last_frame[self._frame])
             self._frame = nxt
             qp = torch.as_tensor(self.qpos, dtype=torch.float32)
+            ee = self._ee()
             err = torch.stack([
                 (qp[:, 7:] - self.q_ref[nxt]).square().mean(1).sqrt(),
-                (self._ee() - self.ee_ref[nxt]).norm(dim=-1).mean(1),
+                (ee - self.ee_ref[nxt]).norm(dim=-1).mean(1),
                 tilt_angle_sq_torch(qp[:, 3:7], self.root_quat_ref[nxt]).sqrt(),
             ])  # fmt: skip
             held, ep, alive = hold_step_errors(err, k, horizon, alive, fell_now, held, ep, (jerr, eerr, rerr))
@@ -222,6 +226,7 @@ class MjReferenceRollout:
             if bad.any():  # a blown-up env (fallen, counted) restarts at its start frame so the batch goes on
                 qp0, qv0 = self.lib.qpos_qvel(self._start[bad])
                 self.qpos[bad], self.qvel[bad] = qp0, qv0
+                ee = None
         return RolloutResult(self._start.copy(), horizon, ep, ep < horizon, jerr, eerr, rerr, None)
 
 
