@@ -17,6 +17,11 @@
 #   bash experiments/gpu_lease.sh mpc_priv                    goal-only vs reference-observing students on its labels
 #                                                             (experiments/mpc_privileged.py) -> $OUT/mpc_priv.tgz;
 #                                                             PRIV_LABELS="N ...": + fits of the first rounds' labels
+#   bash experiments/gpu_lease.sh mpc_ppo [LIMIT_S] [ENVS]  issue 17: PPO on the tracking reward in MuJoCo Warp
+#                                                             (experiments/mpc_ppo.py --engine warp) from a pretrained
+#                                                             goal actor, then its held-out table in MuJoCo Warp at
+#                                                             4096 envs -> $OUT/mpc_ppo.tgz (a second call on the
+#                                                             same machine resumes; PPO_INIT=FILE: start from it)
 #
 # Prerequisite on the machine: the staged site (. /tmp/site/env.sh). The motion set is built once per
 # machine into /tmp/lib/default.npz.
@@ -147,6 +152,23 @@ case $job in
       priv 300 --out "/tmp/o_mpc_priv/labels_$n" --labels "$n" | tail -20 | tee -a /tmp/o_mpc_priv/log.txt
     done
     pack /tmp/o_mpc_priv mpc_priv
+    ;;
+  mpc_ppo)
+    o=/tmp/o_mpc_ppo
+    mkdir -p "$o"
+    lib
+    hold="cmu_02_01_walk Synthetic/walk_turn_right_poses Synthetic/sidestep_right_poses"
+    limit=${2:-360}
+    if [[ -n ${PPO_INIT:-} ]]; then cp "$PPO_INIT" "$o/actor0.pt"; fi
+    [[ -f $o/actor0.pt ]] || timeout 120 python -m warploco.cli pretrain --motions /tmp/lib/default.npz \
+      --out "$o/actor0.pt" --device cuda:0 --no-progress --holdout $hold 2>&1 | tail -12 | tee -a "$o/log.txt"
+    resume=(); [[ -f $o/ppo.pt ]] && resume=(--resume "$o/ppo.pt")
+    timeout $((limit + 120)) python experiments/mpc_ppo.py --motions /tmp/lib/default.npz --init-actor "$o/actor0.pt" \
+      --holdout $hold --out "$o" "${resume[@]}" --observation goal --engine warp --device cuda:0 --envs "${3:-4096}" \
+      --horizon 24 --minibatches 4 --time-limit-s "$limit" --checkpoint-every 20 --eval-engine warp \
+      --eval-device cuda:0 --eval-envs 4096 --eval-horizon-s 4 >> "$o/log.txt" 2>&1
+    grep -E "it +[0-9]*00:|resumed|init_actor|wrote" "$o/log.txt" | tail -30; tail -40 "$o/log.txt"
+    pack "$o" mpc_ppo
     ;;
   *)
     echo "gpu_lease.sh: unknown job $job" >&2

@@ -86,6 +86,8 @@ def add_table_arguments(p: argparse.ArgumentParser) -> None:
     """The closed-loop table's arguments of the student-tuning probes (this script's and ``mpc_ppo.py``'s)."""
     p.add_argument("--eval-envs", type=int, default=64)
     p.add_argument("--eval-horizon-s", type=float, default=4.0)
+    p.add_argument("--eval-engine", choices=("mujoco", "warp"), default="mujoco", help="the closed-loop table's engine")
+    p.add_argument("--eval-device", default="cpu", help="the warp engine's device for the table (cuda:0)")
     p.add_argument("--seed", type=int, default=0)
 
 
@@ -95,16 +97,20 @@ def start_logging() -> None:
 
 
 def split_tables(lib, args, train_clips: list[str], env_cfg, experts: dict) -> dict:
-    """``closed_loop.measure`` tables (C MuJoCo, ``add_table_arguments``' envs, horizon and seed + 1000, the starts
+    """``closed_loop.measure`` tables (``add_table_arguments``' engine, envs, horizon and seed + 1000, the starts
     of ``mpc_privileged.py``'s table) of ``experts`` on ``args.holdout`` (``heldout``) and ``train_clips``
     (``train``), each printed."""
     from warploco.imitation import closed_loop as CL
 
     cfg = CL.ClosedLoopCfg(num_envs=args.eval_envs, horizon_s=args.eval_horizon_s, seed=args.seed + 1000)
+    engine = args.eval_engine
+    device = args.eval_device if engine == "warp" else "cpu"
+    title = "C MuJoCo" if engine == "mujoco" else f"MuJoCo Warp ({device})"
     tables = {}
     for split, clips in (("heldout", list(args.holdout)), ("train", train_clips)):
-        tables[split] = CL.measure(lib, {}, cfg, clips=clips, engine="mujoco", env_cfg=env_cfg, experts=experts)
-        print(CL.format_table(tables[split], title=f"C MuJoCo, {split} clips"))
+        tables[split] = CL.measure(lib, {}, cfg, clips=clips, engine=engine, env_cfg=env_cfg, device=device,
+                                   experts=experts)  # fmt: skip
+        print(CL.format_table(tables[split], title=f"{title}, {split} clips"))
     return tables
 
 

@@ -87,24 +87,70 @@ def make_critic(student, hidden=(512, 256, 128)):
     return critic
 
 
+def student_from_actor(path: Path):
+    """An actor file (``warploco.actor.load_actor``: rsl-rl MLP + observation normaliser) as an
+    ``mpc_privileged.Student`` (the same layers and normalisation), checked to act alike on random observations;
+    :func:`export_actor` is its inverse."""
+    from mpc_privileged import Student
+
+    from warploco.actor import act, load_actor
+
+    actor, _ = load_actor(path)
+    lin = [m for m in actor.mlp if isinstance(m, nn.Linear)]
+    acts = {type(m) for m in actor.mlp if not isinstance(m, nn.Linear)}
+    if acts != {nn.ELU}:
+        raise ValueError(f"{path}: field 'policy_cfg': the student is an ELU MLP, the actor's activations are {acts}")
+    student = Student(torch.zeros(1, lin[0].in_features), hidden=[m.out_features for m in lin[:-1]],
+                      out=lin[-1].out_features)  # fmt: skip
+    norm = actor.obs_normalizer
+    with torch.no_grad():
+        for a, b in zip(lin, [m for m in student.net if isinstance(m, nn.Linear)], strict=True):
+            b.weight.copy_(a.weight)
+            b.bias.copy_(a.bias)
+        if hasattr(norm, "_mean"):  # rsl-rl's EmpiricalNormalization divides by std + eps
+            student.mean.copy_(norm._mean.view_as(student.mean))
+            student.std.copy_((norm._std + norm.eps).view_as(student.std))
+        else:
+            student.mean.zero_()
+            student.std.fill_(1.0)
+        obs = torch.randn(64, lin[0].in_features)
+        gap = float((act(actor.eval(), obs) - student(obs)).abs().max())
+    if not gap < 1e-4:
+        raise RuntimeError(f"student_from_actor: {path}'s actor and the student differ by {gap:.2e}")
+    return student.eval()
+
+
 class TrackingEnv:
-    """Batched tracking episodes in C MuJoCo on ``closed_loop.MjReferenceRollout``'s state, observation and fall
-    rule; the observation is the policy's plus ``mpc_privileged.reference_features`` of the current frame."""
+    """Batched tracking episodes on a reference rollout's state, observation and fall rule: C MuJoCo
+    (``engine="mujoco"``, ``closed_loop.MjReferenceRollout``, CPU) or the MuJoCo Warp env (``engine="warp"``,
+    ``dagger.ReferenceRollout`` on ``device``, one captured graph per step). The observation is the policy's, plus
+    (``reference``) ``mpc_privileged.reference_features`` of the current frame. Tensors live on :attr:`device`."""
 
     def __init__(self, lib, clips: list[int], num_envs: int, env_cfg, *, start_noise: float, seed: int,
-                 min_remaining: int = 25, balance_kinds: bool = False, reference: bool = True):  # fmt: skip
+                 min_remaining: int = 25, balance_kinds: bool = False, reference: bool = True,
+                 engine: str = "mujoco", device: str = "cpu"):  # fmt: skip
         from warploco import robot
         from warploco.imitation import closed_loop as CL
+        from warploco.imitation import dagger as D
 
-        self.lib, self.cfg = lib, env_cfg
-        self.roll = CL.MjReferenceRollout(lib, num_envs, env_cfg=env_cfg, goal_lookahead=5)
+        if engine not in ("mujoco", "warp"):
+            raise ValueError(f"TrackingEnv: engine {engine!r}, expected 'mujoco' or 'warp'")
+        if engine == "mujoco" and device != "cpu":
+            raise ValueError(f"TrackingEnv: the mujoco engine runs on the CPU, got device {device!r}")
+        self.lib, self.cfg, self.engine = lib, env_cfg, engine
+        if engine == "mujoco":
+            self.roll = CL.MjReferenceRollout(lib, num_envs, env_cfg=env_cfg, goal_lookahead=5)
+            self.device = torch.device("cpu")
+        else:
+            self.roll = D.ReferenceRollout(lib, num_envs, device, env_cfg=env_cfg, goal_lookahead=5)
+            self.device = self.roll.env.torch_device
         self.rng = np.random.default_rng(seed)
         self.start_noise, self.min_remaining, self.reference = start_noise, min_remaining, reference
         by_kind = CL.clips_by_kind(lib, [lib.clip_names[c] for c in clips])
         self.groups = list(by_kind.values()) if balance_kinds else [clips]
         self.q0 = robot.H1.default_joint_pos
         self.num_joints = robot.NUM_JOINTS
-        self.steps = torch.zeros(num_envs, dtype=torch.int64)
+        self.steps = torch.zeros(num_envs, dtype=torch.int64, device=self.device)
         self.roll.start(self._draw(num_envs), joint_offset=self._noise(num_envs))
 
     def _draw(self, k: int) -> np.ndarray:
@@ -118,13 +164,37 @@ class TrackingEnv:
         return self.start_noise * self.rng.standard_normal((k, self.num_joints))
 
     def obs(self, ee: torch.Tensor | None = None) -> torch.Tensor:
-        """The student's input; ``ee``: the current state's end effectors when already computed."""
+        """The student's input; ``ee``: the current state's end effectors when already computed (C MuJoCo)."""
         from mpc_privileged import reference_features
 
         r = self.roll
+        base = r._obs(ee).float() if self.engine == "mujoco" else r.env.obs["policy"].clone()
         if not self.reference:
-            return r._obs(ee).float()
-        return torch.cat([r._obs(ee).float(), torch.as_tensor(reference_features(self.lib, r._frame.numpy()))], 1)
+            return base
+        feats = torch.as_tensor(reference_features(self.lib, r._frame.cpu().numpy()), device=self.device)
+        return torch.cat([base, feats.float()], 1)
+
+    def _physics(self, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """One policy step of the engine; returns the fall flags (N,), the joint angles (N, 19) and the end effectors
+        in the heading frame (N, 4, 3) of the state reached."""
+        r = self.roll
+        clip = self.cfg.control.action_clip
+        if self.engine == "warp":
+            from warploco.warp_setup import init_warp
+
+            wp = init_warp()
+            _, _, nonfinite, _ = r.env.step(torch.nan_to_num(action.float(), nan=0.0).clamp(-clip, clip).contiguous())
+            fell = r.fallen() | nonfinite  # the env resets a non-finite state itself (falls are disabled there)
+            return fell, r.env.qpos[:, 7:], wp.to_torch(r.env.ee_pos_h)
+        a = np.clip(np.nan_to_num(action.double().numpy(), nan=0.0), -clip, clip)
+        r.qpos, r.qvel = r.dyn.step(r.qpos, r.qvel, self.q0 + r.action_scale * a)
+        r.last_action = a
+        bad = ~np.isfinite(r.qpos).all(1) | ~np.isfinite(r.qvel).all(1)
+        if bad.any():  # a blown-up env is a fall; give it a finite state so the batch's kernels go on
+            qp0, qv0 = self.lib.qpos_qvel(r._start[bad])
+            r.qpos[bad], r.qvel[bad] = qp0, qv0
+        fell = r.fallen() | torch.as_tensor(bad)
+        return fell, torch.as_tensor(r.qpos[:, 7:], dtype=torch.float32), r._ee()
 
     def step(self, action: torch.Tensor) -> dict:
         """Apply ``action`` (N, 19) [action units]; returns the reward, ``fell`` / ``truncated`` (N,), the
@@ -133,33 +203,31 @@ class TrackingEnv:
         from warploco.imitation.dagger import tilt_angle_sq_torch
 
         r = self.roll
-        clip = self.cfg.control.action_clip
-        a = np.clip(np.nan_to_num(action.double().numpy(), nan=0.0), -clip, clip)
-        r.qpos, r.qvel = r.dyn.step(r.qpos, r.qvel, self.q0 + r.action_scale * a)
-        r.last_action = a
-        nxt = torch.minimum(r._frame + 1, r.last_frame[r._frame])
+        frame = r._frame
+        fell, q, ee = self._physics(action)
+        nxt = torch.minimum(frame + 1, r.last_frame[frame])
         r._frame = nxt
         self.steps += 1
-        bad = ~np.isfinite(r.qpos).all(1) | ~np.isfinite(r.qvel).all(1)
-        if bad.any():  # a blown-up env is a fall; give it a finite state so the batch's kernels go on
-            qp0, qv0 = self.lib.qpos_qvel(r._start[bad])
-            r.qpos[bad], r.qvel[bad] = qp0, qv0
-        fell = r.fallen() | torch.as_tensor(bad)
-        qp = torch.as_tensor(r.qpos, dtype=torch.float32)
-        jerr = (qp[:, 7:] - r.q_ref[nxt]).square().mean(1).sqrt()
-        ee = r._ee()
+        root_quat = (
+            r.env.qpos[:, 3:7] if self.engine == "warp" else torch.as_tensor(r.qpos[:, 3:7], dtype=torch.float32)
+        )
+        jerr = (q - r.q_ref[nxt]).square().mean(1).sqrt()
         eerr = (ee - r.ee_ref[nxt]).norm(dim=-1).mean(1)
-        tilt = tilt_angle_sq_torch(qp[:, 3:7], r.root_quat_ref[nxt]).sqrt()
-        reward = torch.where(fell, torch.zeros(()), tracking_reward(jerr, eerr, tilt))
+        tilt = tilt_angle_sq_torch(root_quat, r.root_quat_ref[nxt]).sqrt()
+        reward = torch.where(fell, 0.0, tracking_reward(jerr, eerr, tilt))
         truncated = ~fell & (nxt >= r.last_frame[nxt])
-        obs_next = self.obs(ee)
+        if self.engine == "warp":
+            r._set_goals()  # the next frame's goal into the command, observations rebuilt
+            obs_next = self.obs()
+        else:
+            obs_next = self.obs(ee)
         done = fell | truncated
         lengths = self.steps[done].clone()
-        if done.any():
-            idx = torch.nonzero(done).squeeze(1).numpy()
+        if bool(done.any()):
+            idx = torch.nonzero(done).squeeze(1).cpu().numpy()
             r.start(self._draw(len(idx)), envs=idx, joint_offset=self._noise(len(idx)))
             self.steps[done] = 0
-            obs = self.obs()
+            obs = self.obs()  # (warp: start rebuilt the observations)
         else:
             obs = obs_next
         return {"reward": reward, "fell": fell, "truncated": truncated, "obs_next": obs_next, "obs": obs,
@@ -199,7 +267,16 @@ def main(argv=None) -> None:
     from mpc_privileged import add_run_arguments, fit_student, load_split, reference_features, student_policy
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    add_run_arguments(p)
+    add_run_arguments(p, run_required=False)
+    p.add_argument(
+        "--init-actor",
+        type=Path,
+        default=None,
+        help="start from this actor file (any that warploco train --init accepts; goal observation) instead of a "
+        "student fitted to --run's labels",
+    )
+    p.add_argument("--engine", choices=("mujoco", "warp"), default="mujoco", help="the training env's physics")
+    p.add_argument("--device", default="cpu", help="Warp / torch device of the warp engine (cuda:0)")
     p.add_argument("--envs", type=int, default=256, help="parallel training envs")
     p.add_argument("--horizon", type=int, default=24, help="steps per env per PPO iteration")
     p.add_argument("--iterations", type=int, default=100000, help="PPO iterations (or until --time-limit-s)")
@@ -236,32 +313,50 @@ def main(argv=None) -> None:
     if args.envs < 1 or args.horizon < 1 or args.init_std <= 0:
         raise SystemExit(f"--envs >= 1, --horizon >= 1, --init-std > 0 expected, got {args.envs}, {args.horizon}, "
                          f"{args.init_std}")  # fmt: skip
+    if (args.run is None) == (args.init_actor is None):
+        raise SystemExit("give exactly one of --run (fit a student to an mpc_dagger.py run) and --init-actor")
+    if args.init_actor is not None and args.observation != "goal":
+        raise SystemExit("--init-actor: an actor file observes the goal only; pass --observation goal")
     start_logging()
 
+    from warploco import robot
     from warploco.atomic import atomic_path, write_text_atomic
     from warploco.config import EnvCfg
 
     t0 = time.perf_counter()
     torch.set_num_threads(2)
     env_cfg = EnvCfg()
-    lib, obs, act, env, frames, rounds, val = load_split(args)
     reference = args.observation == "reference"
-    x = (np.concatenate([obs, reference_features(lib, frames)], 1) if reference else obs).astype(np.float32)
-    student, fit = fit_student(x, act.astype(np.float32), val, epochs=args.epochs, lr=args.lr, batch=512,
-                               seed=args.seed)  # fmt: skip
-    name = f"student_{args.observation}"
-    log.info(f"{name}: train MSE %.4f, val MSE %.4f (epoch %d)", fit["train_mse"], fit["val_mse"],
-             fit["best_epoch"])  # fmt: skip
+    if args.init_actor is not None:
+        from warploco.imitation import pretrain as P
+
+        lib = P.load_library(args.motions)
+        student, fit, labels = student_from_actor(args.init_actor), None, 0
+        template, name = args.init_actor, "init_actor"
+        log.info("%s: the student of actor file %s", name, args.init_actor)
+    else:
+        lib, obs, act, env, frames, rounds, val = load_split(args)
+        x = (np.concatenate([obs, reference_features(lib, frames)], 1) if reference else obs).astype(np.float32)
+        student, fit = fit_student(x, act.astype(np.float32), val, epochs=args.epochs, lr=args.lr, batch=512,
+                                   seed=args.seed)  # fmt: skip
+        template, name, labels = args.run / "actor_mpc_dagger.pt", f"student_{args.observation}", len(obs)
+        log.info(f"{name}: train MSE %.4f, val MSE %.4f (epoch %d)", fit["train_mse"], fit["val_mse"],
+                 fit["best_epoch"])  # fmt: skip
     before = copy.deepcopy(student)
     torch.manual_seed(args.seed + 7)
-    actor = student.train()
-    critic = make_critic(student)
-    log_std = nn.Parameter(torch.full((act.shape[1],), math.log(args.init_std)))
+    train_clips = [c for c, n in enumerate(lib.clip_names) if n not in args.holdout]
+    tenv = TrackingEnv(lib, train_clips, args.envs, env_cfg, start_noise=args.start_noise, seed=args.seed + 11,
+                       balance_kinds=args.balance_kinds, reference=reference, engine=args.engine,
+                       device=args.device)  # fmt: skip
+    dev = tenv.device
+    actor = student.to(dev).train()
+    critic = make_critic(student).to(dev)
+    log_std = nn.Parameter(torch.full((robot.NUM_JOINTS,), math.log(args.init_std), device=dev))
     opt_a = torch.optim.Adam([*actor.net.parameters(), log_std], lr=args.actor_lr)
     opt_c = torch.optim.Adam(critic.parameters(), lr=args.critic_lr)
     history, it0 = [], 0
     if args.resume is not None:
-        ck = torch.load(args.resume, weights_only=False)
+        ck = torch.load(args.resume, weights_only=False, map_location=dev)
         actor.load_state_dict(ck["actor"])
         critic.load_state_dict(ck["critic"])
         with torch.no_grad():
@@ -270,10 +365,7 @@ def main(argv=None) -> None:
         opt_c.load_state_dict(ck["opt_c"])
         history, it0 = ck["history"], ck["iteration"]
         log.info("resumed %s at iteration %d", args.resume, it0)
-
-    train_clips = [c for c, n in enumerate(lib.clip_names) if n not in args.holdout]
-    tenv = TrackingEnv(lib, train_clips, args.envs, env_cfg, start_noise=args.start_noise, seed=args.seed + 11 + it0,
-                       balance_kinds=args.balance_kinds, reference=reference)  # fmt: skip
+        tenv.rng = np.random.default_rng(args.seed + 11 + it0)  # fresh episode starts for the continuation
     args.out.mkdir(parents=True, exist_ok=True)
 
     def save(it: int) -> None:
@@ -301,7 +393,7 @@ def main(argv=None) -> None:
                 logp = torch.distributions.Normal(mu, std).log_prob(a).sum(-1)
                 v = critic(o).squeeze(-1)
                 s = tenv.step(a)
-                nv = torch.where(s["fell"], torch.zeros(()), critic(s["obs_next"]).squeeze(-1))
+                nv = torch.where(s["fell"], 0.0, critic(s["obs_next"]).squeeze(-1))
                 for k, val_ in (("obs", o), ("act", a), ("mu", mu), ("logp", logp), ("val", v), ("rew", s["reward"]),
                                 ("next_val", nv), ("done", s["fell"] | s["truncated"])):  # fmt: skip
                     buf[k].append(val_)
@@ -318,7 +410,7 @@ def main(argv=None) -> None:
         std_old = log_std.detach().exp().clone()
         kls, clipfrac, vloss = [], [], []
         for _ in range(args.epochs_ppo):
-            perm = torch.randperm(T * N)
+            perm = torch.randperm(T * N, device=dev)
             for mb in perm.chunk(args.minibatches):
                 ob = flat["obs"][mb]
                 v = critic(ob).squeeze(-1)
@@ -367,13 +459,13 @@ def main(argv=None) -> None:
         if it % args.checkpoint_every == 0:
             save(it)
     save(it)
-    actor.eval()
+    actor = actor.cpu().eval()
 
     experts = {name: student_policy(before, lib, reference=reference),
                f"{name}_ppo": student_policy(actor, lib, reference=reference)}  # fmt: skip
     if not reference:
-        export_actor(actor, args.run / "actor_mpc_dagger.pt", args.out / "actor_ppo.pt", tenv.obs(), env_cfg,
-                     meta={"script": "experiments/mpc_ppo.py", "samples": steps_total,
+        export_actor(actor, template, args.out / "actor_ppo.pt", tenv.obs().cpu(), env_cfg,
+                     meta={"script": "experiments/mpc_ppo.py", "samples": steps_total, "engine": args.engine,
                            "args": {k: str(v) for k, v in vars(args).items()}})  # fmt: skip
     tables = {}
     if args.eval_envs > 0:
@@ -382,7 +474,9 @@ def main(argv=None) -> None:
         "fit": fit,
         "history": history,
         "tables": tables,
-        "labels": len(obs),
+        "labels": labels,
+        "engine": args.engine,
+        "device": args.device,
         "samples_total": steps_total,
         "wall_s": time.perf_counter() - t0,
         "reward": {"scales": REWARD_SCALES, "weights": REWARD_WEIGHTS},

@@ -22,6 +22,7 @@ tracks where ``student_goal`` falls, the observation is the limit, not the label
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import logging
 import sys
@@ -91,13 +92,17 @@ def student_policy(model: Student, lib, *, reference: bool):
     """An expert factory for ``closed_loop.measure``: the student on the rollout's observation (and, with
     ``reference``, the reference features of the rollout's current frame)."""
 
+    copies = {}  # the model on each device it is asked to act on (the warp engine's tensors may be on CUDA)
+
     def make(roll):
         def policy(obs: torch.Tensor) -> torch.Tensor:
             x = obs.float()
             if reference:
-                x = torch.cat([x, torch.as_tensor(reference_features(lib, roll._frame.numpy()))], 1)
+                feats = reference_features(lib, roll._frame.cpu().numpy())
+                x = torch.cat([x, torch.as_tensor(feats, device=x.device).float()], 1)
+            m = copies.setdefault(x.device, copy.deepcopy(model).to(x.device).eval())
             with torch.no_grad():
-                return model(x)
+                return m(x)
 
         return policy
 
@@ -129,10 +134,10 @@ def load_split(args):
     return lib, obs, act, env, frames, rounds, val
 
 
-def add_run_arguments(p: argparse.ArgumentParser) -> None:
+def add_run_arguments(p: argparse.ArgumentParser, *, run_required: bool = True) -> None:
     """The arguments of a student fit on an ``mpc_dagger.py`` run (this script's and ``mpc_recurrent.py``'s)."""
     p.add_argument("--motions", type=Path, required=True)
-    p.add_argument("--run", type=Path, required=True, help="an mpc_dagger.py --out that saved label frames")
+    p.add_argument("--run", type=Path, required=run_required, help="an mpc_dagger.py --out that saved label frames")
     p.add_argument("--holdout", nargs="+", required=True)
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--val-envs", type=int, default=2, help="the run's --val-envs (the same trajectories held out)")

@@ -120,3 +120,68 @@ def test_start_noise_makes_envs_on_one_start_frame_distinct_trials(lib):
     assert all(r["distinct_start_frames"] <= 2 and r["start_noise"] == 0.0 for r in rows)
     with pytest.raises(ValueError, match="start_noise"):
         CL.measure(lib, {}, dataclasses.replace(cfg, start_noise=-0.1), engine="mujoco")
+
+
+def test_warp_rollout_restarts_some_envs(lib):
+    """``ReferenceRollout.start(frames, envs=...)`` (MuJoCo Warp) resets only the listed envs, with their goal and
+    observation, and leaves the others' state as it was; bad envs are refused."""
+    roll = D.ReferenceRollout(lib, 3, "cpu")
+    roll.start(np.array([0, 1, 2]))
+    roll.run(CL.zero_policy, 3)
+    moved_q, moved_v = roll.env.qpos.clone(), roll.env.qvel.clone()
+    roll.start(np.array([45]), envs=np.array([1]))
+    qpos, qvel = lib.qpos_qvel(np.array([45]))
+    assert torch.allclose(roll.env.qpos[1].double(), torch.as_tensor(qpos[0]), atol=1e-6)
+    assert torch.allclose(roll.env.qvel[1].double(), torch.as_tensor(qvel[0]), atol=1e-5)
+    assert torch.equal(roll.env.qpos[[0, 2]], moved_q[[0, 2]]) and torch.equal(roll.env.qvel[[0, 2]], moved_v[[0, 2]])
+    assert roll._frame.tolist() == [3, 45, 5] and roll._start.tolist() == [0, 45, 2]
+    whole = D.ReferenceRollout(lib, 3, "cpu")  # the observation of env 1 is the one a whole start gives
+    whole.start(np.array([3, 45, 5]))
+    torch.testing.assert_close(roll.env.obs["policy"][1], whole.env.obs["policy"][1], atol=1e-5, rtol=0)
+    with pytest.raises(ValueError, match="distinct indices"):
+        roll.start(np.array([4, 5]), envs=np.array([1, 1]))
+    with pytest.raises(ValueError, match="expected 1 frames"):
+        roll.start(np.array([4, 5]), envs=np.array([1]))
+
+
+def test_tracking_env_engines_agree_and_actor_files_round_trip(lib, tmp_path):
+    """``experiments/mpc_ppo.py``: the tracking env gives the same episodes in C MuJoCo and MuJoCo Warp (same
+    starts, rewards within the engines' difference), restarts the envs whose clip ends, and an actor file becomes
+    its student and back without changing an action."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+    import mpc_ppo as PPO
+
+    cfg = EnvCfg()
+    envs = {e: PPO.TrackingEnv(lib, [0, 1], 4, cfg, start_noise=0.02, seed=3, reference=False, engine=e,
+                               min_remaining=10) for e in ("mujoco", "warp")}  # fmt: skip
+    torch.testing.assert_close(envs["mujoco"].obs(), envs["warp"].obs(), atol=2e-4, rtol=0)
+    for env in envs.values():  # near the clips' ends (frames 39, 79 are the last): truncations within 3 steps
+        env.roll.start(np.array([36, 37, 76, 77]))
+    lengths = {e: [] for e in envs}
+    for _ in range(8):
+        out = {e: env.step(torch.zeros(4, 19)) for e, env in envs.items()}
+        m, w = out["mujoco"], out["warp"]
+        assert torch.equal(m["fell"], w["fell"]) and torch.equal(m["truncated"], w["truncated"])
+        assert float((m["reward"] - w["reward"]).abs().max()) < 0.02
+        assert ((m["reward"] >= 0) & (m["reward"] <= 1)).all()
+        for e in envs:
+            lengths[e] += out[e]["lengths"].tolist()
+    assert lengths["mujoco"] == lengths["warp"] and sorted(lengths["warp"][:4]) == [2, 2, 3, 3]
+    with pytest.raises(ValueError, match="engine 'bullet'"):
+        PPO.TrackingEnv(lib, [0], 2, cfg, start_noise=0.0, seed=0, engine="bullet")
+
+    from warploco.actor import act, build_actor, load_actor, save_actor, set_normalizer
+    from warploco.rl.config import PolicyCfg
+
+    actor = build_actor()
+    obs = envs["warp"].obs()
+    set_normalizer(actor, obs + torch.randn(obs.shape, generator=torch.Generator().manual_seed(0)), min_std=0.05)
+    path = save_actor(tmp_path / "a.pt", actor, policy_cfg=PolicyCfg(), env_cfg=cfg, meta={})
+    student = PPO.student_from_actor(path)
+    torch.testing.assert_close(student(obs), act(actor.eval(), obs), atol=1e-5, rtol=0)
+    PPO.export_actor(student, path, tmp_path / "b.pt", obs, cfg, meta={})
+    back, _ = load_actor(tmp_path / "b.pt")
+    torch.testing.assert_close(act(back, obs), act(actor, obs), atol=1e-5, rtol=0)

@@ -234,31 +234,54 @@ class ReferenceRollout:
         pool = np.concatenate(pool)
         return pool[rng.integers(0, len(pool), size=self.num_envs)]
 
-    def start(self, frames: np.ndarray, joint_offset: np.ndarray | None = None) -> None:
+    def start(self, frames: np.ndarray, joint_offset: np.ndarray | None = None, envs: np.ndarray | None = None) -> None:
         """Put env i in the reference state of global frame ``frames[i]`` (goal, last action included);
-        ``joint_offset`` (N, 19) [rad] is added to its joint angles (clamped to the joint ranges)."""
+        ``joint_offset`` (one row per started env, 19) [rad] is added to its joint angles (clamped to the joint
+        ranges). With ``envs``, only those envs start (``frames`` has one entry per listed env); the others carry on
+        from their state."""
         from warploco.warp_setup import init_warp
 
         wp = init_warp()
         env, lib = self.env, self.lib
         frames = np.asarray(frames, dtype=np.int64)
-        if frames.shape != (self.num_envs,) or frames.min() < 0 or frames.max() >= lib.num_frames:
-            raise ValueError(f"start: expected {self.num_envs} frames in [0, {lib.num_frames}), got {frames.shape}")
+        count = self.num_envs if envs is None else len(envs)
+        if frames.shape != (count,) or (count and (frames.min() < 0 or frames.max() >= lib.num_frames)):
+            raise ValueError(f"start: expected {count} frames in [0, {lib.num_frames}), got {frames.shape}")
+        if envs is not None:
+            envs = np.asarray(envs, dtype=np.int64)
+            if envs.ndim != 1 or len(np.unique(envs)) != len(envs) or (count and not 0 <= envs.min() <= envs.max()
+                                                                          < self.num_envs):  # fmt: skip
+                raise ValueError(f"start: envs must be distinct indices in [0, {self.num_envs}), got {envs}")
+            if count == 0:
+                return
         qpos, qvel = lib.qpos_qvel(frames)
         if joint_offset is not None:
             qpos[:, 7:] = offset_joints(qpos[:, 7:], joint_offset)
         dev = env.torch_device
         tt = lambda x: torch.as_tensor(x, dtype=torch.float32, device=dev)  # noqa: E731
+        a = tt(P.reference_last_action(lib, frames, self.action_scale))
         with torch.no_grad():
-            env.qpos.copy_(tt(qpos))
-            env.qvel.copy_(tt(qvel))
-            wp.to_torch(env.data.qacc_warmstart).zero_()
-            a = tt(P.reference_last_action(lib, frames, self.action_scale))
-            wp.to_torch(env.last_action).copy_(a)
-            wp.to_torch(env.action).copy_(a)
-            env.episode_length_t.zero_()
-        self._start = frames
-        self._frame = torch.as_tensor(frames, device=dev)
+            if envs is None:
+                env.qpos.copy_(tt(qpos))
+                env.qvel.copy_(tt(qvel))
+                wp.to_torch(env.data.qacc_warmstart).zero_()
+                wp.to_torch(env.last_action).copy_(a)
+                wp.to_torch(env.action).copy_(a)
+                env.episode_length_t.zero_()
+                self._start = frames
+                self._frame = torch.as_tensor(frames, device=dev)
+            else:
+                idx = torch.as_tensor(envs, device=dev)
+                env.qpos[idx] = tt(qpos)
+                env.qvel[idx] = tt(qvel)
+                wp.to_torch(env.data.qacc_warmstart)[idx] = 0.0
+                wp.to_torch(env.last_action)[idx] = a
+                wp.to_torch(env.action)[idx] = a
+                env.episode_length_t[idx] = 0
+                self._start = self._start.copy()
+                self._start[envs] = frames
+                self._frame = self._frame.clone()
+                self._frame[idx] = torch.as_tensor(frames, device=dev)
         with wp.ScopedDevice(env.device):
             import mujoco_warp as mjw
 
