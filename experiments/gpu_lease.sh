@@ -56,7 +56,7 @@ case $job in
     mkdir -p "$o"
     lib
     timeout $((limit + 150)) python experiments/gpu_train.py --out "$o" --run /tmp/run_s$seed --preset paper \
-      --seed "$seed" --motions /tmp/lib/default.npz --time-limit-s "$limit" --eval-every 10e6 2>&1 | tee "$o/log.txt"
+      --seed "$seed" --motions /tmp/lib/default.npz --time-limit-s "$limit" --eval-every 10e6 ${TRAIN_ARGS:-} 2>&1 | tee "$o/log.txt"
     if [[ -f $o/checkpoint.pt ]]; then
       timeout 150 python -m warploco.cli eval --checkpoint "$o/checkpoint.pt" --engine mujoco --num-envs 320 \
         --workers 15 --out "$o/eval_mujoco.csv" 2>&1 | tail -16 | tee -a "$o/log.txt"
