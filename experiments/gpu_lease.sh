@@ -8,6 +8,10 @@
 #                                                             and C MuJoCo (held-out seed) -> $OUT/train_sSEED.tgz
 #   bash experiments/gpu_lease.sh committed                   the committed seed-0 ONNX policy in both engines
 #   bash experiments/gpu_lease.sh ppo_fast                    experiments/ppo_fast.py -> $OUT/ppo_fast.tgz
+#   bash experiments/gpu_lease.sh capture_modes                 issue 18: why FastPPO's CUDA-graph capture fails: the
+#                                                             fast path at 8192 envs, 3 iterations, once per capture
+#                                                             mode, each in its own process (CUDA_LAUNCH_BLOCKING=1
+#                                                             for global) -> $OUT/capture_modes.tgz
 #   bash experiments/gpu_lease.sh retarget [CLIPS]            experiments/retarget_bench.py -> $OUT/retarget.tgz
 #   bash experiments/gpu_lease.sh pretrain                    experiments/gpu_pretrain.py -> $OUT/pretrain.tgz
 #   bash experiments/gpu_lease.sh mpc_dagger [LIMIT_S]        experiments/mpc_dagger.py (MPC on MuJoCo Warp) -> $OUT/mpc_dagger.tgz
@@ -23,8 +27,10 @@
 #                                                             4096 envs -> $OUT/mpc_ppo.tgz (a second call on the
 #                                                             same machine resumes; PPO_INIT=FILE: start from it)
 #
-# Prerequisite on the machine: the staged site (. /tmp/site/env.sh). The motion set is built once per
-# machine into /tmp/lib/default.npz.
+# Prerequisite on the machine: the staged site (. /tmp/site/env.sh). The motion set goes once per machine
+# into /tmp/lib/default.npz: copied from lib_default.npz at the snapshot's root when there is one (build it on
+# the CPU: warploco demo --device cpu ..., its motion_lib.npz; the minimal GPU site has no Warp CPU compiler, and
+# the AMASS loader's resampling is a Warp CPU kernel), else built on the machine.
 set -uo pipefail
 job=${1:?usage: gpu_lease.sh train SEED | ppo_fast | retarget | pretrain}
 root=$(cd "$(dirname "$0")/.." && pwd)
@@ -36,6 +42,10 @@ git_rev=$(cat "$root/.snap_rev" 2>/dev/null || echo unknown)
 echo "tree: $git_rev"
 
 lib() {
+  if [[ ! -f /tmp/lib/default.npz && -f $root/lib_default.npz ]]; then
+    mkdir -p /tmp/lib && cp "$root/lib_default.npz" /tmp/lib/default.npz
+    echo "motion set: $root/lib_default.npz ($(sha256sum /tmp/lib/default.npz | cut -c1-16))"
+  fi
   [[ -f /tmp/lib/default.npz ]] || python -c "
 from warploco.imitation.default_set import build_default_library
 build_default_library('/tmp/lib/default.npz', device='cuda:0')"
@@ -80,6 +90,18 @@ case $job in
     lib
     timeout 540 python experiments/ppo_fast.py --device cuda:0 --out "$o" --motions /tmp/lib/default.npz 2>&1 | tee "$o/log.txt"
     pack "$o" ppo_fast
+    ;;
+  capture_modes)
+    o=/tmp/o_capture
+    mkdir -p "$o"
+    for mode in global thread_local relaxed; do
+      blocking=0; [[ $mode == global ]] && blocking=1
+      CUDA_LAUNCH_BLOCKING=$blocking timeout 150 python experiments/ppo_fast.py --device cuda:0 --num-envs 8192 \
+        --iters 3 --paths stock fast --profile-envs 0 --no-library --capture-error-mode $mode --out "$o/$mode" \
+        > "$o/$mode.log" 2>&1
+      echo "== $mode: rc $?"; grep -E "env steps/s|capture|Error|error" "$o/$mode.log" | grep -v "nefc" | head -12
+    done
+    pack "$o" capture_modes
     ;;
   retarget)
     o=/tmp/o_rt

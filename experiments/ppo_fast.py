@@ -265,6 +265,12 @@ def main() -> None:
     p.add_argument("--bench-reps", type=int, default=20)
     p.add_argument("--bench-blocks", type=int, default=5)
     p.add_argument("--smoke", action="store_true", help="tiny sizes (CPU check): 16 envs, 1+1 iterations, 3 paths")
+    p.add_argument(
+        "--capture-error-mode",
+        default="global",
+        choices=("global", "thread_local", "relaxed"),
+        help="the fast paths' torch.cuda.graph capture_error_mode (algorithm.cuda_graph_capture_mode)",
+    )
     p.add_argument("--out", type=Path, required=True)
     a = p.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
@@ -293,6 +299,7 @@ def main() -> None:
     a.out.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix="ppo_fast_"))  # run folders (checkpoints), library: not results
     cfg = presets.get_preset("paper")
+    cfg.runner.algorithm.cuda_graph_capture_mode = a.capture_error_mode
     lib, lib_name = None, None
     if a.no_library:
         cfg.env.prior.reference = "standing_pose"
@@ -315,6 +322,7 @@ def main() -> None:
         "ppo": {
             "epochs": cfg.runner.algorithm.num_learning_epochs,
             "minibatches": cfg.runner.algorithm.num_mini_batches,
+            "cuda_graph_capture_mode": a.capture_error_mode,
         },
         "warmup": a.warmup,
         "profile_envs": profile_envs,

@@ -204,3 +204,31 @@ def test_training_runner_with_fast_ppo_follows_the_stock_run(tmp_path):
         actors[fast] = {k: v.detach().clone() for k, v in runner.alg.get_policy().state_dict().items()}
     for k, v in actors[False].items():
         torch.testing.assert_close(actors[True][k], v, rtol=1e-4, atol=1e-5, msg=k)
+
+
+def test_a_failed_capture_falls_back_only_while_the_rng_works(monkeypatch):
+    """A refused capture goes on eagerly (graphs off) when torch's generator still works; when the failed capture
+    broke it (what an H100 run showed: "Offset increment outside graph capture"), one clear error names the way
+    out instead of a crash at the next sample. An unknown capture mode is refused."""
+    fast = _build(True)
+
+    def refuse(_):
+        raise RuntimeError("capture invalidated")
+
+    fast._use_graph = True
+    assert fast._try_capture(refuse, None) is False and fast._use_graph is False
+    fast._use_graph = True
+    real = torch.randn
+
+    def broken_rng(*a, **k):
+        raise RuntimeError("Offset increment outside graph capture encountered unexpectedly.")
+
+    monkeypatch.setattr(torch, "randn", broken_rng)
+    with pytest.raises(RuntimeError, match="cuda_graph = False"):
+        fast._try_capture(refuse, None)
+    monkeypatch.setattr(torch, "randn", real)
+    stock = _build(False)
+    with pytest.raises(ValueError, match="cuda_graph_capture_mode"):
+        FastPPO(stock.actor, stock.critic, stock.storage, cuda_graph_capture_mode="sometimes")
+    assert _build(True, cuda_graph_capture_mode="thread_local")._capture_mode == "thread_local"
+    assert "cuda_graph_capture_mode" not in to_rsl_rl(RunnerCfg(algorithm=PPOCfg(fast=False)))["algorithm"]

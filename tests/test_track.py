@@ -78,6 +78,15 @@ def test_cli_track_writes_the_table(lib, tmp_path, capsys):
             ["track", "--actor", str(tmp_path / "junk.pt"), "--motions", str(lp), "--out", str(tmp_path / "t2.json")]
         )
     assert ex.value.code == 2 and not (tmp_path / "t2.json").exists()
+    one = tmp_path / "one.json"  # --clips: only the named clips are measured; an unknown name is refused
+    cli.main(["track", "--actor", str(path), "--motions", str(lp), "--num-envs", "2", "--horizon", "0.1",
+              "--device", "cpu", "--engine", "mujoco", "--clips", lib.clip_names[1], "--out", str(one)])  # fmt: skip
+    rows = json.loads(one.read_text())["rows"]
+    assert len(rows) == 4 and all(r["clips"] == [lib.clip_names[1]] for r in rows)
+    with pytest.raises(SystemExit) as ex:
+        cli.main(["track", "--actor", str(path), "--motions", str(lp), "--clips", "no_such_clip", "--out",
+                  str(tmp_path / "t3.json")])  # fmt: skip
+    assert ex.value.code == 2 and not (tmp_path / "t3.json").exists()
 
 
 def test_mujoco_rollout_restarts_some_envs(lib):

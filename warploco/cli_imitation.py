@@ -105,6 +105,7 @@ def track(
     device: str | None = None,
     seed: int = 0,
     start_noise: float = 0.02,
+    clips: list[str] = [],  # noqa: B006 (tyro default)
 ) -> None:
     """Closed-loop tracking table of an actor on a motion library, per clip kind (CMU BVH, AMASS,
     synthetic): rows zero_action, replay (PD to the reference), extrapolate (q + dt qd as an actor) and
@@ -123,6 +124,7 @@ def track(
         start_noise: Std [rad] of a seeded Gaussian offset of the start joint angles (the same for every row),
             so that envs on one start frame (a clip shorter than --horizon starts at its first frame) are
             distinct trials; 0: the exact reference states.
+        clips: Measure only these clips of the library (names as in the library; default: every clip).
     """
     from warploco.imitation import closed_loop
     from warploco.warp_setup import resolve_device
@@ -133,7 +135,7 @@ def track(
         raise ValueError(f"--start-noise: expected a finite std >= 0 [rad], got {start_noise}")
     device = resolve_device(device) if engine == "warp" else "cpu"
     cfg = closed_loop.ClosedLoopCfg(num_envs=num_envs, horizon_s=horizon, seed=seed, start_noise=start_noise)
-    report = closed_loop.track(actor, motions, out, cfg, engine=engine, device=device)
+    report = closed_loop.track(actor, motions, out, cfg, engine=engine, device=device, clips=list(clips) or None)
     print(closed_loop.format_table(report["rows"], title=f"closed loop, {motions} ({engine}, {device})"))
     log.info("wrote %s", out)
 

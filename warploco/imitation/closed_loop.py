@@ -342,8 +342,9 @@ def format_table(rows: list[dict], *, title: str = "") -> str:
 
 
 def track(actor_path: Path, motions: Path, out: Path, cfg: ClosedLoopCfg, *, engine: str = "warp",
-          device: str = "cpu") -> dict:  # fmt: skip
-    """``warploco track``: load, measure, write ``out`` (JSON, atomically); returns the report."""
+          device: str = "cpu", clips: list[str] | None = None) -> dict:  # fmt: skip
+    """``warploco track``: load, measure (``clips``: those of the library only; default all), write ``out`` (JSON,
+    atomically); returns the report."""
     import json
 
     from warploco.actor import load_actor
@@ -357,8 +358,13 @@ def track(actor_path: Path, motions: Path, out: Path, cfg: ClosedLoopCfg, *, eng
     if abs(float(ckpt["action_scale"]) - EnvCfg().control.action_scale) > 1e-9:
         raise ValueError(f"{actor_path}: field 'action_scale': {ckpt['action_scale']}, the env uses "
                          f"{EnvCfg().control.action_scale}")  # fmt: skip
-    rows = measure(lib, {"actor": actor}, cfg, engine=engine, device=device)
-    report = {"actor": str(actor_path), "motions": str(motions), "engine": engine, "device": device,
+    if clips is not None:
+        unknown = [c for c in clips if c not in lib.clip_names]
+        if unknown:
+            raise ValueError(f"{motions}: field 'clip_names': no clip {unknown[0]!r} (the library has "
+                             f"{len(lib.clip_names)}: {', '.join(lib.clip_names[:4])}, ...)")  # fmt: skip
+    rows = measure(lib, {"actor": actor}, cfg, clips=clips, engine=engine, device=device)
+    report = {"actor": str(actor_path), "motions": str(motions), "engine": engine, "device": device, "clips": clips,
               "num_envs": cfg.num_envs, "horizon_s": cfg.horizon_s, "seed": cfg.seed, "rows": rows}  # fmt: skip
     write_text_atomic(out, json.dumps(report, indent=2) + "\n")
     return report

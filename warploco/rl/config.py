@@ -48,6 +48,9 @@ class PPOCfg:
     """With ``fast`` on CUDA (one process): minibatch step and rollout inference in CUDA graphs."""
     tf32_matmul: bool = False
     """With ``fast`` on CUDA: float32 matmuls on TF32 tensor cores (process-wide; off: full float32)."""
+    cuda_graph_capture_mode: str = "global"
+    """With ``fast`` and ``cuda_graph``: ``torch.cuda.graph``'s ``capture_error_mode`` (``global``,
+    ``thread_local`` or ``relaxed``)."""
 
 
 @dataclass(kw_only=True)
@@ -112,5 +115,5 @@ def _algorithm(a: PPOCfg) -> dict[str, Any]:
         return {"class_name": FAST_PPO, **d}
     if a.tf32_matmul:
         raise ValueError("algorithm.tf32_matmul needs algorithm.fast = True (rsl-rl's PPO has no such option)")
-    del d["cuda_graph"], d["tf32_matmul"]
+    del d["cuda_graph"], d["tf32_matmul"], d["cuda_graph_capture_mode"]
     return {"class_name": "PPO", **d}

@@ -44,6 +44,9 @@ log = logging.getLogger(__name__)
 CLASS_NAME = "warploco.rl.fast_ppo:FastPPO"
 """What ``algorithm["class_name"]`` names to get this class from rsl-rl."""
 
+CAPTURE_MODES = ("global", "thread_local", "relaxed")
+"""``torch.cuda.graph``'s ``capture_error_mode`` values (CUDA's stream-capture modes)."""
+
 WARMUP_STEPS = 2
 """Eager calls (on a side stream) before a CUDA graph is captured (lazy init of Adam state, cuBLAS)."""
 
@@ -61,7 +64,12 @@ class FastPPO(PPO):
         optimizers other than Adam.
     """
 
-    def __init__(self, actor, critic, storage, *, cuda_graph: bool = True, tf32_matmul: bool = False, **kw) -> None:
+    def __init__(self, actor, critic, storage, *, cuda_graph: bool = True, tf32_matmul: bool = False,
+                 cuda_graph_capture_mode: str = "global", **kw) -> None:  # fmt: skip
+        if cuda_graph_capture_mode not in CAPTURE_MODES:
+            raise ValueError(f"FastPPO: cuda_graph_capture_mode must be one of {CAPTURE_MODES}, got "
+                             f"{cuda_graph_capture_mode!r}")  # fmt: skip
+        self._capture_mode = cuda_graph_capture_mode
         for key in ("rnd_cfg", "symmetry_cfg"):
             if kw.get(key):
                 raise ValueError(f"FastPPO: {key} is not supported (use rsl-rl's PPO: algorithm.fast = False)")
@@ -146,7 +154,7 @@ class FastPPO(PPO):
         for k, buf in self._act_in.items():
             buf.copy_(obs[k])
         g = torch.cuda.CUDAGraph()
-        with torch.no_grad(), torch.cuda.graph(g, stream=self._side):
+        with torch.no_grad(), torch.cuda.graph(g, stream=self._side, capture_error_mode=self._capture_mode):
             actions = self.actor(self._act_in, stochastic_output=True)  # the calls of PPO.act
             values = self.critic(self._act_in)
             log_prob = self.actor.get_output_log_prob(actions)
@@ -238,7 +246,7 @@ class FastPPO(PPO):
     def _capture_step(self, sig: tuple[bool, ...]) -> None:
         self.optimizer.zero_grad(set_to_none=True)  # backward in the graph writes fresh grads
         g = torch.cuda.CUDAGraph()
-        with torch.cuda.graph(g, stream=self._side):
+        with torch.cuda.graph(g, stream=self._side, capture_error_mode=self._capture_mode):
             self._minibatch_step(self._mb_views, zero_grad=False)
         self._train_graph, self._train_sig = g, sig
         log.info("FastPPO: minibatch step captured in a CUDA graph")
@@ -251,9 +259,19 @@ class FastPPO(PPO):
             return True
         except Exception as e:  # a capture refused by CUDA or torch: the eager path is the same code
             log.warning("FastPPO: CUDA graph capture failed (%s: %s); continuing without graphs", type(e).__name__, e)
-            torch.cuda.synchronize(torch.device(self.device))
             self._use_graph = False
             self._train_graph = self._act_graph = None
+            try:  # a failed capture can leave torch's CUDA generator in capture state: then no eager path works
+                if self._cuda:
+                    torch.cuda.synchronize(torch.device(self.device))
+                torch.randn(1, device=self.device)
+            except Exception as e2:
+                raise RuntimeError(
+                    f"FastPPO: the failed CUDA graph capture ({type(e).__name__}: {e}) left torch's random number "
+                    f"generator unusable ({type(e2).__name__}: {e2}), so training cannot go on without graphs in "
+                    "this process: run again with algorithm.cuda_graph = False (experiments/gpu_train.py "
+                    "--stock-ppo: rsl-rl's update) or another algorithm.cuda_graph_capture_mode"
+                ) from e
             return False
 
     def _minibatch_step(self, mb: dict[str, torch.Tensor], *, zero_grad: bool = True) -> None:
