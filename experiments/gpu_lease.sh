@@ -12,6 +12,10 @@
 #                                                             fast path at 8192 envs, 3 iterations, once per capture
 #                                                             mode, each in its own process (CUDA_LAUNCH_BLOCKING=1
 #                                                             for global) -> $OUT/capture_modes.tgz
+#   bash experiments/gpu_lease.sh fig2 [LIMIT_S] [ACTOR]     issue 20: experiments/fig2.py (amass_init vs scratch, 3 seeds)
+#                                                             one job of its chain (a second call on the same machine
+#                                                             continues); amass_init's actor: ACTOR (default the
+#                                                             committed tracking-PPO actor) -> $OUT/fig2.tgz
 #   bash experiments/gpu_lease.sh retarget [CLIPS]            experiments/retarget_bench.py -> $OUT/retarget.tgz
 #   bash experiments/gpu_lease.sh pretrain                    experiments/gpu_pretrain.py -> $OUT/pretrain.tgz
 #   bash experiments/gpu_lease.sh mpc_dagger [LIMIT_S]        experiments/mpc_dagger.py (MPC on MuJoCo Warp) -> $OUT/mpc_dagger.tgz
@@ -102,6 +106,16 @@ case $job in
       echo "== $mode: rc $?"; grep -E "env steps/s|capture|Error|error" "$o/$mode.log" | grep -v "nefc" | head -12
     done
     pack "$o" capture_modes
+    ;;
+  fig2)
+    lib
+    actor=${3:-experiments/results/2026-12-21-h100-issue17-tracking-ppo/actor_ppo.pt}
+    timeout $((${2:-480} + 90)) python experiments/fig2.py --out /tmp/fig2 --motions /tmp/lib/default.npz \
+      --actor "$actor" --time-limit-s "${2:-480}" 2>&1 | grep -v "nefc\|disable the print" | tail -40
+    python experiments/plot_fig2.py /tmp/fig2 2>&1 | tail -8
+    mkdir -p /tmp/o_fig2 && (cd /tmp/fig2 && find . -name "*.csv" -o -name "*.json" -o -name "*.png" -o -name "*.log" \
+      | tar cf - -T - | tar xf - -C /tmp/o_fig2)  # not the checkpoints or rollouts
+    pack /tmp/o_fig2 fig2
     ;;
   retarget)
     o=/tmp/o_rt

@@ -175,8 +175,8 @@ class TrackingEnv:
         return torch.cat([base, feats.float()], 1)
 
     def _physics(self, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """One policy step of the engine; returns the fall flags (N,), the joint angles (N, 19) and the end effectors
-        in the heading frame (N, 4, 3) of the state reached."""
+        """One policy step of the engine; returns the fall flags (N,), the qpos (N, 26, float32) and the end
+        effectors in the heading frame (N, 4, 3) of the state reached."""
         r = self.roll
         clip = self.cfg.control.action_clip
         if self.engine == "warp":
@@ -185,7 +185,7 @@ class TrackingEnv:
             wp = init_warp()
             _, _, nonfinite, _ = r.env.step(torch.nan_to_num(action.float(), nan=0.0).clamp(-clip, clip).contiguous())
             fell = r.fallen() | nonfinite  # the env resets a non-finite state itself (falls are disabled there)
-            return fell, r.env.qpos[:, 7:], wp.to_torch(r.env.ee_pos_h)
+            return fell, r.env.qpos, wp.to_torch(r.env.ee_pos_h)
         a = np.clip(np.nan_to_num(action.double().numpy(), nan=0.0), -clip, clip)
         r.qpos, r.qvel = r.dyn.step(r.qpos, r.qvel, self.q0 + r.action_scale * a)
         r.last_action = a
@@ -194,7 +194,7 @@ class TrackingEnv:
             qp0, qv0 = self.lib.qpos_qvel(r._start[bad])
             r.qpos[bad], r.qvel[bad] = qp0, qv0
         fell = r.fallen() | torch.as_tensor(bad)
-        return fell, torch.as_tensor(r.qpos[:, 7:], dtype=torch.float32), r._ee()
+        return fell, torch.as_tensor(r.qpos, dtype=torch.float32), r._ee()
 
     def step(self, action: torch.Tensor) -> dict:
         """Apply ``action`` (N, 19) [action units]; returns the reward, ``fell`` / ``truncated`` (N,), the
@@ -204,16 +204,13 @@ class TrackingEnv:
 
         r = self.roll
         frame = r._frame
-        fell, q, ee = self._physics(action)
+        fell, qpos, ee = self._physics(action)
         nxt = torch.minimum(frame + 1, r.last_frame[frame])
         r._frame = nxt
         self.steps += 1
-        root_quat = (
-            r.env.qpos[:, 3:7] if self.engine == "warp" else torch.as_tensor(r.qpos[:, 3:7], dtype=torch.float32)
-        )
-        jerr = (q - r.q_ref[nxt]).square().mean(1).sqrt()
+        jerr = (qpos[:, 7:] - r.q_ref[nxt]).square().mean(1).sqrt()
         eerr = (ee - r.ee_ref[nxt]).norm(dim=-1).mean(1)
-        tilt = tilt_angle_sq_torch(root_quat, r.root_quat_ref[nxt]).sqrt()
+        tilt = tilt_angle_sq_torch(qpos[:, 3:7], r.root_quat_ref[nxt]).sqrt()
         reward = torch.where(fell, 0.0, tracking_reward(jerr, eerr, tilt))
         truncated = ~fell & (nxt >= r.last_frame[nxt])
         if self.engine == "warp":

@@ -249,8 +249,8 @@ class ReferenceRollout:
             raise ValueError(f"start: expected {count} frames in [0, {lib.num_frames}), got {frames.shape}")
         if envs is not None:
             envs = np.asarray(envs, dtype=np.int64)
-            if envs.ndim != 1 or len(np.unique(envs)) != len(envs) or (count and not 0 <= envs.min() <= envs.max()
-                                                                          < self.num_envs):  # fmt: skip
+            in_range = count == 0 or (envs.min() >= 0 and envs.max() < self.num_envs)
+            if envs.ndim != 1 or len(np.unique(envs)) != count or not in_range:
                 raise ValueError(f"start: envs must be distinct indices in [0, {self.num_envs}), got {envs}")
             if count == 0:
                 return
