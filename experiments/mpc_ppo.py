@@ -1,12 +1,15 @@
-"""Does RL on a tracking reward lift the MPC student's plateau? (issue 17, CPU probe)
+"""Does RL on a tracking reward make a pretrained actor track in closed loop? (issue 17; CPU or GPU)
 
 Every MSE distillation of the sampling-MPC expert gives students that fall at 0.7-1.5 s (``mpc_dagger.py``,
 ``mpc_privileged.py``, ``mpc_recurrent.py``); an ES probe on the last layer (``mpc_es.py``) moved survival by
-+0.02-0.35 s. This probe fine-tunes the whole reference-observing student with PPO on a DeepMimic-style tracking
-reward, in C MuJoCo on the training clips, then measures it on the held-out clips:
++0.02-0.35 s. This script fine-tunes the whole student (or a pretrained actor) with PPO on a DeepMimic-style tracking
+reward on the training clips, in C MuJoCo (``--engine mujoco``, CPU) or in MuJoCo Warp (``--engine warp``, the
+env's model and captured step; thousands of envs on a GPU), then measures it on the held-out clips:
 
-1. fit ``student_reference`` of ``mpc_privileged.py`` to a run's labels (the same fit and early stopping); it is
-   the PPO actor's mean, with a learned state-independent log std (``--init-std`` in action units);
+1. fit ``student_reference`` (or, ``--observation goal``, ``student_goal``) of ``mpc_privileged.py`` to a run's
+   labels (the same fit and early stopping), or take the actor of an actor file (``--init-actor``, e.g.
+   ``warploco pretrain``'s); it is the PPO actor's mean, with a learned state-independent log std (``--init-std`` in
+   action units);
 2. a batched tracking env (:class:`TrackingEnv`): reference state init at random frames of the training clips with
    ``closed_loop``'s start noise, per step reward ``0.5 exp(-(e_q/0.2)^2) + 0.3 exp(-(e_ee/0.1)^2) +
    0.2 exp(-(e_tilt/0.2)^2)`` (joint RMS [rad], mean hand/foot error [m], root tilt [rad] against the reference's
@@ -14,10 +17,13 @@ reward, in C MuJoCo on the training clips, then measures it on the held-out clip
    the clip's end (bootstrapped);
 3. PPO (clipped surrogate, GAE, a separate critic; the first ``--critic-warmup`` iterations train the critic only,
    so the first actor steps use a fitted value);
-4. the closed-loop table (64 envs, the same starts as ``mpc_privileged.py``'s) on the held-out and the training
-   clips: the parameter-free rows, the student before and after PPO (its mean action).
+4. the closed-loop table (64 envs, the same starts as ``mpc_privileged.py``'s; ``--eval-engine``) on the held-out
+   and the training clips: the parameter-free rows, the student before and after PPO (its mean action). A
+   goal-observation student is also written as an actor file (``actor_ppo.pt``).
 
     python experiments/mpc_ppo.py --motions lib.npz --run RUN --holdout NAME ... --out DIR [--time-limit-s S]
+    python experiments/mpc_ppo.py --motions lib.npz --init-actor actor.pt --observation goal --engine warp \
+        --device cuda:0 --envs 4096 --holdout NAME ... --out DIR [--resume DIR/ppo.pt]
 """
 
 from __future__ import annotations
