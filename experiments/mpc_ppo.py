@@ -93,34 +93,51 @@ def make_critic(student, hidden=(512, 256, 128)):
     return critic
 
 
+def _linears(seq: nn.Module) -> list[nn.Linear]:
+    return [m for m in seq if isinstance(m, nn.Linear)]
+
+
+def _copy_layers(src: nn.Module, dst: nn.Module) -> None:
+    """The weights and biases of ``src``'s linear layers into ``dst``'s (same shapes, in order)."""
+    with torch.no_grad():
+        for a, b in zip(_linears(src), _linears(dst), strict=True):
+            b.weight.copy_(a.weight)
+            b.bias.copy_(a.bias)
+
+
+def _action_gap(actor, student, obs: torch.Tensor) -> float:
+    """Largest |action difference| of an actor file's actor and a student on ``obs``."""
+    from warploco.actor import act
+
+    with torch.no_grad():
+        return float((act(actor.eval(), obs) - student(obs)).abs().max())
+
+
 def student_from_actor(path: Path):
     """An actor file (``warploco.actor.load_actor``: rsl-rl MLP + observation normaliser) as an
     ``mpc_privileged.Student`` (the same layers and normalisation), checked to act alike on random observations;
     :func:`export_actor` is its inverse."""
     from mpc_privileged import Student
 
-    from warploco.actor import act, load_actor
+    from warploco.actor import load_actor
 
     actor, _ = load_actor(path)
-    lin = [m for m in actor.mlp if isinstance(m, nn.Linear)]
+    lin = _linears(actor.mlp)
     acts = {type(m) for m in actor.mlp if not isinstance(m, nn.Linear)}
     if acts != {nn.ELU}:
         raise ValueError(f"{path}: field 'policy_cfg': the student is an ELU MLP, the actor's activations are {acts}")
     student = Student(torch.zeros(1, lin[0].in_features), hidden=[m.out_features for m in lin[:-1]],
                       out=lin[-1].out_features)  # fmt: skip
+    _copy_layers(actor.mlp, student.net)
     norm = actor.obs_normalizer
     with torch.no_grad():
-        for a, b in zip(lin, [m for m in student.net if isinstance(m, nn.Linear)], strict=True):
-            b.weight.copy_(a.weight)
-            b.bias.copy_(a.bias)
         if hasattr(norm, "_mean"):  # rsl-rl's EmpiricalNormalization divides by std + eps
             student.mean.copy_(norm._mean.view_as(student.mean))
             student.std.copy_((norm._std + norm.eps).view_as(student.std))
         else:
             student.mean.zero_()
             student.std.fill_(1.0)
-        obs = torch.randn(64, lin[0].in_features)
-        gap = float((act(actor.eval(), obs) - student(obs)).abs().max())
+    gap = _action_gap(actor, student, torch.randn(64, lin[0].in_features))
     if not gap < 1e-4:
         raise RuntimeError(f"student_from_actor: {path}'s actor and the student differ by {gap:.2e}")
     return student.eval()
@@ -239,25 +256,22 @@ class TrackingEnv:
 
 def export_actor(student, template: Path, path: Path, obs: torch.Tensor, env_cfg, meta: dict) -> None:
     """Write a goal-observation student as an actor file (``warploco.actor.save_actor``; the architecture and policy
-    config of the actor file ``template``), checking that the file's actor acts as the student on ``obs``."""
-    from warploco.actor import act, load_actor, policy_cfg_of, save_actor
+    config of the actor file ``template``), checking that the file's actor acts as the student on ``obs``;
+    :func:`student_from_actor` is its inverse."""
+    from warploco.actor import load_actor, policy_cfg_of, save_actor
 
     actor, ckpt = load_actor(template)
-    lin_s = [m for m in student.net if isinstance(m, nn.Linear)]
-    lin_a = [m for m in actor.mlp if isinstance(m, nn.Linear)]
-    if [m.weight.shape for m in lin_s] != [m.weight.shape for m in lin_a]:
-        raise ValueError(f"export_actor: the student's layers {[tuple(m.weight.shape) for m in lin_s]} differ from "
-                         f"{template}'s {[tuple(m.weight.shape) for m in lin_a]}")  # fmt: skip
+    shapes_s = [tuple(m.weight.shape) for m in _linears(student.net)]
+    shapes_a = [tuple(m.weight.shape) for m in _linears(actor.mlp)]
+    if shapes_s != shapes_a:
+        raise ValueError(f"export_actor: the student's layers {shapes_s} differ from {template}'s {shapes_a}")
+    _copy_layers(student.net, actor.mlp)
     norm = actor.obs_normalizer
-    with torch.no_grad():
-        for a, b in zip(lin_a, lin_s, strict=True):
-            a.weight.copy_(b.weight)
-            a.bias.copy_(b.bias)
-        # rsl-rl's EmpiricalNormalization divides by std + eps; the student by std (floored at >= eps)
+    with torch.no_grad():  # rsl-rl's EmpiricalNormalization divides by std + eps; the student by std (>= eps)
         norm._mean.copy_(student.mean.view_as(norm._mean))
         norm._std.copy_((student.std - norm.eps).view_as(norm._std))
         norm._var.copy_(norm._std.square())
-        gap = float((act(actor.eval(), obs) - student(obs)).abs().max())
+    gap = _action_gap(actor, student, obs)
     if not gap < 1e-4:
         raise RuntimeError(f"export_actor: the exported actor differs from the student by {gap:.2e}")
     save_actor(path, actor, policy_cfg=policy_cfg_of(ckpt), env_cfg=env_cfg, meta=meta)
@@ -387,23 +401,32 @@ def main(argv=None) -> None:
     while it < it0 + args.iterations and time.perf_counter() - t_train < args.time_limit_s:
         ti = time.perf_counter()
         buf = {k: [] for k in ("obs", "act", "mu", "logp", "val", "rew", "next_val", "done")}
-        ended, ended_fell, jerrs = [], [], []
+        ended_t, ended_fell_t, jerr_t = [], [], []  # device tensors, read once per iteration (no per-step sync)
         with torch.no_grad():
+            v = critic(o).squeeze(-1)  # the critic changed in the last update: V(o) afresh once per iteration
             for _ in range(T):
                 mu = actor(o)
                 std = log_std.exp()
                 a = mu + std * torch.randn_like(mu)
                 logp = torch.distributions.Normal(mu, std).log_prob(a).sum(-1)
-                v = critic(o).squeeze(-1)
                 s = tenv.step(a)
-                nv = torch.where(s["fell"], 0.0, critic(s["obs_next"]).squeeze(-1))
+                done = s["fell"] | s["truncated"]
+                v_reached = critic(s["obs_next"]).squeeze(-1)
+                nv = torch.where(s["fell"], 0.0, v_reached)
                 for k, val_ in (("obs", o), ("act", a), ("mu", mu), ("logp", logp), ("val", v), ("rew", s["reward"]),
-                                ("next_val", nv), ("done", s["fell"] | s["truncated"])):  # fmt: skip
+                                ("next_val", nv), ("done", done)):  # fmt: skip
                     buf[k].append(val_)
-                ended += s["lengths"].tolist()
-                ended_fell += s["lengths_fell"].tolist()
-                jerrs.append(s["joint_err"].mean().item())
+                ended_t.append(s["lengths"])
+                ended_fell_t.append(s["lengths_fell"])
+                jerr_t.append(s["joint_err"].mean())
                 o = s["obs"]
+                v = v_reached  # V of the next observation: the reached state's, except where an episode restarted
+                if len(s["lengths"]):
+                    v = v.clone()
+                    v[done] = critic(o[done]).squeeze(-1)
+        ended = torch.cat(ended_t).tolist()
+        ended_fell = torch.cat(ended_fell_t).tolist()
+        jerrs = torch.stack(jerr_t).double().cpu().numpy()
         B = {k: torch.stack(v) for k, v in buf.items()}
         adv, ret = gae(B["rew"], B["val"], B["next_val"], B["done"], args.gamma, args.lam)
         flat = {k: v.reshape(T * N, *v.shape[2:]) for k, v in B.items()}

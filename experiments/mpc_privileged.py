@@ -100,9 +100,10 @@ def student_policy(model: Student, lib, *, reference: bool):
             if reference:
                 feats = reference_features(lib, roll._frame.cpu().numpy())
                 x = torch.cat([x, torch.as_tensor(feats, device=x.device).float()], 1)
-            m = copies.setdefault(x.device, copy.deepcopy(model).to(x.device).eval())
+            if x.device not in copies:  # once per device, not per step
+                copies[x.device] = copy.deepcopy(model).to(x.device).eval()
             with torch.no_grad():
-                return m(x)
+                return copies[x.device](x)
 
         return policy
 

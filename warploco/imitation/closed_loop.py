@@ -281,17 +281,20 @@ def measure(
     env_cfg: EnvCfg | None = None,
     device: str = "cpu",
     experts: dict[str, Callable[[object], Policy]] | None = None,
+    lib_name: str = "closed-loop table",
 ) -> list[dict]:
     """Rows (zero_action, replay, extrapolate, then ``actors`` by name, then ``experts`` by name) per clip kind
     of ``clips`` (default: every clip of the library). An expert is built from the rollout object (it reads the
-    simulated state and the reference frame, as ``replay`` does), afresh for each clip kind."""
+    simulated state and the reference frame, as ``replay`` does), afresh for each clip kind. ``lib_name`` names
+    the library in errors (its file)."""
     cfg = cfg or ClosedLoopCfg()
     cfg.validate()
     env_cfg = env_cfg or EnvCfg()
     names = list(lib.clip_names) if clips is None else list(clips)
     unknown = sorted(set(names) - set(lib.clip_names))
     if unknown or not names:
-        raise ValueError(f"closed-loop table: unknown or no clips {unknown or names}")
+        raise ValueError(f"{lib_name}: field 'clip_names': unknown or no clips {unknown or names} (the library has "
+                         f"{len(lib.clip_names)}: {', '.join(lib.clip_names[:4])}, ...)")  # fmt: skip
     if engine not in ("warp", "mujoco"):
         raise ValueError(f"--engine {engine!r}: expected 'warp' or 'mujoco'")
     dt = env_cfg.policy_dt
@@ -358,12 +361,7 @@ def track(actor_path: Path, motions: Path, out: Path, cfg: ClosedLoopCfg, *, eng
     if abs(float(ckpt["action_scale"]) - EnvCfg().control.action_scale) > 1e-9:
         raise ValueError(f"{actor_path}: field 'action_scale': {ckpt['action_scale']}, the env uses "
                          f"{EnvCfg().control.action_scale}")  # fmt: skip
-    if clips is not None:
-        unknown = [c for c in clips if c not in lib.clip_names]
-        if unknown:
-            raise ValueError(f"{motions}: field 'clip_names': no clip {unknown[0]!r} (the library has "
-                             f"{len(lib.clip_names)}: {', '.join(lib.clip_names[:4])}, ...)")  # fmt: skip
-    rows = measure(lib, {"actor": actor}, cfg, clips=clips, engine=engine, device=device)
+    rows = measure(lib, {"actor": actor}, cfg, clips=clips, engine=engine, device=device, lib_name=str(motions))
     report = {"actor": str(actor_path), "motions": str(motions), "engine": engine, "device": device, "clips": clips,
               "num_envs": cfg.num_envs, "horizon_s": cfg.horizon_s, "seed": cfg.seed, "rows": rows}  # fmt: skip
     write_text_atomic(out, json.dumps(report, indent=2) + "\n")

@@ -268,8 +268,8 @@ class ReferenceRollout:
                 wp.to_torch(env.last_action).copy_(a)
                 wp.to_torch(env.action).copy_(a)
                 env.episode_length_t.zero_()
-                self._start = frames
-                self._frame = torch.as_tensor(frames, device=dev)
+                self._start = frames.copy()  # own copies: a later start(envs=...) writes into them
+                self._frame = torch.tensor(frames, device=dev)
             else:
                 idx = torch.as_tensor(envs, device=dev)
                 env.qpos[idx] = tt(qpos)
@@ -278,9 +278,7 @@ class ReferenceRollout:
                 wp.to_torch(env.last_action)[idx] = a
                 wp.to_torch(env.action)[idx] = a
                 env.episode_length_t[idx] = 0
-                self._start = self._start.copy()
                 self._start[envs] = frames
-                self._frame = self._frame.clone()
                 self._frame[idx] = torch.as_tensor(frames, device=dev)
         with wp.ScopedDevice(env.device):
             import mujoco_warp as mjw
