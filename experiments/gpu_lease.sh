@@ -55,6 +55,14 @@ from warploco.imitation.default_set import build_default_library
 build_default_library('/tmp/lib/default.npz', device='cuda:0')"
 }
 
+# issue 17's held-out clips (pretraining, DAgger, PPO and the tables leave them out)
+hold="cmu_02_01_walk Synthetic/walk_turn_right_poses Synthetic/sidestep_right_poses"
+
+actor0() {  # DIR/actor0.pt: warploco pretrain on the training clips, once per machine and folder
+  [[ -f $1/actor0.pt ]] || timeout 120 python -m warploco.cli pretrain --motions /tmp/lib/default.npz \
+    --out "$1/actor0.pt" --device cuda:0 --no-progress --holdout $hold 2>&1 | tail -12 | tee -a "$1/log.txt"
+}
+
 pack() {  # pack a folder into $OUT/NAME.tgz (always, also after a failure)
   local dir=$1 name=$2
   echo "$git_rev" > "$dir/tree_rev.txt"
@@ -139,9 +147,7 @@ case $job in
     o=/tmp/o_mpc
     mkdir -p "$o"
     lib
-    hold="cmu_02_01_walk Synthetic/walk_turn_right_poses Synthetic/sidestep_right_poses"
-    [[ -f $o/actor0.pt ]] || timeout 120 python -m warploco.cli pretrain --motions /tmp/lib/default.npz \
-      --out "$o/actor0.pt" --device cuda:0 --no-progress --holdout $hold 2>&1 | tail -12 | tee -a "$o/log.txt"
+    actor0 "$o"
     resume=(); [[ -f $o/labels.npz ]] && resume=(--resume "$o")
     timeout "${2:-420}" python experiments/mpc_dagger.py --motions /tmp/lib/default.npz --init "$o/actor0.pt" \
       --holdout $hold --out "$o" "${resume[@]}" --backend warp --device cuda:0 --envs 1024 --steps 40 --rounds 8 \
@@ -152,7 +158,6 @@ case $job in
     ;;
   mpc_eval)  # issue 17: the closed-loop table of the mpc_dagger job's actor: 4096 envs in MuJoCo Warp, 256 in C MuJoCo
     o=/tmp/o_mpc
-    hold="cmu_02_01_walk Synthetic/walk_turn_right_poses Synthetic/sidestep_right_poses"
     timeout 330 python experiments/mpc_dagger.py --motions /tmp/lib/default.npz --init "$o/actor0.pt" --holdout $hold \
       --out /tmp/o_mpc_eval --resume "$o" --rounds 0 --device cuda:0 --eval-envs "${2:-4096}" --eval-horizon-s 4 \
       --expert-eval-envs 0 --engines warp 2>&1 | tee /tmp/o_mpc_eval_log.txt
@@ -174,7 +179,6 @@ case $job in
     pack "$o" mpc_expert
     ;;
   mpc_priv)  # issue 17: does the observation limit the distilled actor? (the mpc_dagger job's labels, same machine)
-    hold="cmu_02_01_walk Synthetic/walk_turn_right_poses Synthetic/sidestep_right_poses"
     # PRIV_LABELS="N1 N2 ...": also a learning curve, the students of the run's first rounds only (each N a label
     # count at the end of a round, rounds.json's "labels"), into labels_N/
     priv() {  # priv TIMEOUT ARGS...: the students of the mpc_dagger job's labels
@@ -193,11 +197,9 @@ case $job in
     o=/tmp/o_mpc_ppo
     mkdir -p "$o"
     lib
-    hold="cmu_02_01_walk Synthetic/walk_turn_right_poses Synthetic/sidestep_right_poses"
     limit=${2:-360}
     if [[ -n ${PPO_INIT:-} ]]; then cp "$PPO_INIT" "$o/actor0.pt"; fi
-    [[ -f $o/actor0.pt ]] || timeout 120 python -m warploco.cli pretrain --motions /tmp/lib/default.npz \
-      --out "$o/actor0.pt" --device cuda:0 --no-progress --holdout $hold 2>&1 | tail -12 | tee -a "$o/log.txt"
+    actor0 "$o"
     resume=(); [[ -f $o/ppo.pt ]] && resume=(--resume "$o/ppo.pt")
     timeout $((limit + 120)) python experiments/mpc_ppo.py --motions /tmp/lib/default.npz --init-actor "$o/actor0.pt" \
       --holdout $hold --out "$o" "${resume[@]}" --observation goal --engine warp --device cuda:0 --envs "${3:-4096}" \
