@@ -8,10 +8,11 @@
 #                                                             and C MuJoCo (held-out seed) -> $OUT/train_sSEED.tgz
 #   bash experiments/gpu_lease.sh committed                   the committed seed-0 ONNX policy in both engines
 #   bash experiments/gpu_lease.sh ppo_fast                    experiments/ppo_fast.py -> $OUT/ppo_fast.tgz
-#   bash experiments/gpu_lease.sh capture_modes                 issue 18: why FastPPO's CUDA-graph capture fails: the
-#                                                             fast path at 8192 envs, 3 iterations, once per capture
-#                                                             mode, each in its own process (CUDA_LAUNCH_BLOCKING=1
-#                                                             for global) -> $OUT/capture_modes.tgz
+#   bash experiments/gpu_lease.sh capture_modes                 issue 18: why FastPPO's CUDA-graph capture fails:
+#                                                             experiments/capture_probe.py (each capture alone, no
+#                                                             env; PROBE_STAGES, PROBE_MODES), then the fast path at
+#                                                             8192 envs, 3 iterations, per mode in CAPTURE_MODES
+#                                                             (default "global relaxed") -> $OUT/capture_modes.tgz
 #   bash experiments/gpu_lease.sh fig2 [LIMIT_S] [ACTOR]     issue 20: experiments/fig2.py (amass_init vs scratch, 3 seeds)
 #                                                             one job of its chain (a second call on the same machine
 #                                                             continues); amass_init's actor: ACTOR (default the
@@ -100,18 +101,22 @@ case $job in
     o=/tmp/o_ppo
     mkdir -p "$o"
     lib
-    timeout 540 python experiments/ppo_fast.py --device cuda:0 --out "$o" --motions /tmp/lib/default.npz 2>&1 | tee "$o/log.txt"
+    # PPO_FAST_ARGS: more options, e.g. "--capture-error-mode relaxed --paths stock fast"
+    timeout 540 python experiments/ppo_fast.py --device cuda:0 --out "$o" --motions /tmp/lib/default.npz ${PPO_FAST_ARGS:-} \
+      2>&1 | grep -v "nefc\|disable the print" | tee "$o/log.txt"
     pack "$o" ppo_fast
     ;;
   capture_modes)
     o=/tmp/o_capture
     mkdir -p "$o"
-    for mode in global thread_local relaxed; do
-      blocking=0; [[ $mode == global ]] && blocking=1
-      CUDA_LAUNCH_BLOCKING=$blocking timeout 150 python experiments/ppo_fast.py --device cuda:0 --num-envs 8192 \
-        --iters 3 --paths stock fast --profile-envs 0 --no-library --capture-error-mode $mode --out "$o/$mode" \
+    # each capture alone, no env (experiments/capture_probe.py), then the fast path with the env per mode
+    timeout 300 python experiments/capture_probe.py --out "$o" --stages "${PROBE_STAGES:-mlp,randn,recover,act,update,warp}" \
+      --modes "${PROBE_MODES:-global}" 2>&1 | tail -12 | tee "$o/probe_log.txt"
+    for mode in ${CAPTURE_MODES:-global relaxed}; do
+      timeout 200 python experiments/ppo_fast.py --device cuda:0 --num-envs 8192 --iters 3 --paths fast \
+        --profile-envs 0 --no-library --bench-reps 5 --bench-blocks 2 --capture-error-mode "$mode" --out "$o/$mode" \
         > "$o/$mode.log" 2>&1
-      echo "== $mode: rc $?"; grep -E "env steps/s|capture|Error|error" "$o/$mode.log" | grep -v "nefc" | head -12
+      echo "== $mode: rc $?"; grep -E "env steps/s|captur|Error|error" "$o/$mode.log" | grep -v "nefc" | head -12
     done
     pack "$o" capture_modes
     ;;
@@ -137,7 +142,9 @@ case $job in
     o=/tmp/o_pre
     mkdir -p "$o"
     lib
-    timeout 540 python experiments/gpu_pretrain.py --out "$o" --motions /tmp/lib/default.npz 2>&1 | tee "$o/log.txt"
+    # PRETRAIN_ARGS: more options, e.g. "--sections train_throughput" (the training step's pairs/s only)
+    timeout 540 python experiments/gpu_pretrain.py --out "$o" --motions /tmp/lib/default.npz ${PRETRAIN_ARGS:-} 2>&1 \
+      | tee "$o/log.txt"
     pack "$o" pretrain
     ;;
   mpc_dagger)  # issue 17: the sampling-MPC expert on MuJoCo Warp (1024 envs x 64 plans), DAgger rounds until the

@@ -34,6 +34,9 @@ import torch
 
 log = logging.getLogger("gpu_pretrain")
 
+SECTIONS = ("train_throughput", "label_throughput", "pretrain", "closed_loop")
+"""What one job measures (``--sections``), in this order; ``closed_loop`` measures ``pretrain``'s actors."""
+
 
 def _synthetic_samples(n: int, device: str):
     """``n`` training pairs with random values of the right shapes (throughput only)."""
@@ -135,7 +138,18 @@ def main() -> None:
     p.add_argument("--dagger-pairs", type=int, default=16384, help="visited states labelled per DAgger round")
     p.add_argument("--horizon", type=float, default=10.0, help="closed-loop horizon [s]")
     p.add_argument("--smoke", action="store_true", help="tiny sizes (CPU smoke run of the same code path)")
+    p.add_argument(
+        "--sections",
+        default=",".join(SECTIONS),
+        help=f"comma-separated subset of {','.join(SECTIONS)} (closed_loop needs pretrain)",
+    )
     args = p.parse_args()
+    sections = [x for x in args.sections.split(",") if x]
+    unknown = sorted(set(sections) - set(SECTIONS))
+    if unknown or not sections:
+        p.error(f"--sections: unknown {unknown} (known: {', '.join(SECTIONS)})" if unknown else "--sections is empty")
+    if "closed_loop" in sections and "pretrain" not in sections:
+        p.error("--sections: closed_loop needs pretrain (the tables measure the actors it trains)")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     from warploco.atomic import write_text_atomic
     from warploco.imitation import closed_loop, dagger, default_set
@@ -172,8 +186,10 @@ def main() -> None:
         lib = _subset(lib, sorted(keep), max_frames=12)
         motions = lib.save(out / "lib_smoke.npz")
     res["clips"] = {n: closed_loop.clip_kind(lib, c) for c, n in enumerate(lib.clip_names)}
-    section("train_throughput", lambda: train_throughput(device, batches, steps))
-    section("label_throughput", lambda: label_throughput(lib, label_n))
+    if "train_throughput" in sections:
+        section("train_throughput", lambda: train_throughput(device, batches, steps))
+    if "label_throughput" in sections:
+        section("label_throughput", lambda: label_throughput(lib, label_n))
 
     def run_pretrain():
         cfg = P.PretrainCfg(epochs=args.epochs)  # noise copies off (PretrainCfg default): they raised the held-out loss
@@ -184,7 +200,8 @@ def main() -> None:
         return {"report": report}
 
     state: dict = {}
-    section("pretrain", run_pretrain)
+    if "pretrain" in sections:
+        section("pretrain", run_pretrain)
     ccfg = closed_loop.ClosedLoopCfg(num_envs=args.num_envs, horizon_s=args.horizon)
 
     def table(clips_of):
@@ -195,7 +212,8 @@ def main() -> None:
         clips = clips_of(r)
         return closed_loop.measure(lib, actors, ccfg, clips=clips, device=device) if clips != [] else []
 
-    if "result" in state:  # separate sections: a job stopped at its limit keeps the tables it finished
+    # separate sections: a job stopped at its limit keeps the tables it finished
+    if "result" in state and "closed_loop" in sections:
         section("closed_loop_heldout", lambda: table(lambda r: r.heldout_clips))
         section("closed_loop_all", lambda: table(lambda r: None))
 

@@ -9,6 +9,7 @@ torch RNG state afterwards. A changed hyper-parameter must make the comparison f
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import math
 
@@ -232,3 +233,46 @@ def test_a_failed_capture_falls_back_only_while_the_rng_works(monkeypatch):
         FastPPO(stock.actor, stock.critic, stock.storage, cuda_graph_capture_mode="sometimes")
     assert _build(True, cuda_graph_capture_mode="thread_local")._capture_mode == "thread_local"
     assert "cuda_graph_capture_mode" not in to_rsl_rl(RunnerCfg(algorithm=PPOCfg(fast=False)))["algorithm"]
+
+
+def test_the_generator_recovery_runs_one_trivial_capture_and_reports_what_still_fails(monkeypatch):
+    """recover_cuda_generator: a generator that draws needs nothing; one stuck in capture state is freed by one
+    successful capture (CUDA's semantics are checked on the GPU by experiments/capture_probe.py --stages recover;
+    here the logic, with torch.cuda faked); a recovery that does not help is reported, not hidden."""
+    from warploco.rl import fast_ppo
+
+    state = {"stuck": True, "captures": 0, "capture_ok": True}
+    real = torch.randn
+
+    def randn(*a, **k):
+        if state["stuck"]:
+            raise RuntimeError("Offset increment outside graph capture encountered unexpectedly.")
+        return real(*a, **{**k, "device": "cpu"})
+
+    class Graph:
+        pass
+
+    @contextlib.contextmanager
+    def graph(g, stream=None):
+        state["captures"] += 1
+        if not state["capture_ok"]:
+            raise RuntimeError("cudaErrorStreamCaptureInvalidated")
+        yield
+        state["stuck"] = False  # capture_end ran the generator's epilogue
+
+    monkeypatch.setattr(torch, "randn", randn)
+    monkeypatch.setattr(torch, "ones", lambda *a, **k: real(1).abs())
+    monkeypatch.setattr(torch.cuda, "synchronize", lambda *a, **k: None)
+    monkeypatch.setattr(torch.cuda, "CUDAGraph", Graph)
+    monkeypatch.setattr(torch.cuda, "graph", graph)
+    monkeypatch.setattr(torch.cuda, "Stream", lambda *a, **k: None)
+    assert fast_ppo.recover_cuda_generator("cuda:0") is None and state["captures"] == 1
+    assert fast_ppo.recover_cuda_generator("cuda:0") is None and state["captures"] == 1  # nothing to recover
+    state.update(stuck=True, capture_ok=False)
+    why = fast_ppo.recover_cuda_generator("cuda:0")
+    assert why is not None and "recovery capture failed" in why and "Offset increment" in why
+    state.update(stuck=True, capture_ok=True)
+    monkeypatch.setattr(fast_ppo.torch.cuda, "graph", contextlib.contextmanager(lambda g, stream=None: (yield)))
+    why = fast_ppo.recover_cuda_generator("cuda:0")
+    assert why is not None and "still after a recovery capture" in why
+    assert fast_ppo.recover_cuda_generator("cpu") is not None  # the CPU: no recovery, the failure as it is

@@ -258,19 +258,22 @@ class FastPPO(PPO):
             capture(arg)
             return True
         except Exception as e:  # a capture refused by CUDA or torch: the eager path is the same code
-            log.warning("FastPPO: CUDA graph capture failed (%s: %s); continuing without graphs", type(e).__name__, e)
+            log.warning(
+                "FastPPO: CUDA graph capture of %s failed (%s: %s); continuing without graphs",
+                getattr(capture, "__name__", capture),
+                type(e).__name__,
+                e,
+                exc_info=True,
+            )
             self._use_graph = False
             self._train_graph = self._act_graph = None
-            try:  # a failed capture can leave torch's CUDA generator in capture state: then no eager path works
-                if self._cuda:
-                    torch.cuda.synchronize(torch.device(self.device))
-                torch.randn(1, device=self.device)
-            except Exception as e2:
+            why = recover_cuda_generator(self.device)
+            if why is not None:
                 raise RuntimeError(
                     f"FastPPO: the failed CUDA graph capture ({type(e).__name__}: {e}) left torch's random number "
-                    f"generator unusable ({type(e2).__name__}: {e2}), so training cannot go on without graphs in "
-                    "this process: run again with algorithm.cuda_graph = False (experiments/gpu_train.py "
-                    "--stock-ppo: rsl-rl's update) or another algorithm.cuda_graph_capture_mode"
+                    f"generator unusable ({why}), so training cannot go on without graphs in this process: run "
+                    "again with algorithm.cuda_graph = False (experiments/gpu_train.py --stock-ppo: rsl-rl's "
+                    "update) or another algorithm.cuda_graph_capture_mode"
                 ) from e
             return False
 
@@ -377,6 +380,40 @@ class FastPPO(PPO):
                     s["step"] = s["step"].to(device=p.device, dtype=torch.float32)
         self._reset_graphs()
         return out
+
+
+def recover_cuda_generator(device: str | torch.device) -> str | None:
+    """After a failed CUDA graph capture, make torch's generator on ``device`` usable eagerly again.
+
+    ``CUDAGraph.capture_end`` raises before it runs the generator's capture epilogue when CUDA refuses
+    the capture, so the generator stays in capture state and every eager random draw then raises
+    ("Offset increment outside graph capture"). One successful capture (of a trivial op; every capture
+    registers the default generator) runs the prologue and epilogue again and ends that state.
+    Returns None when the generator draws eagerly (at once or after the recovery), else why not (on the
+    CPU there is no recovery: a failing draw is reported as it is)."""
+    cuda = torch.device(device).type == "cuda"
+
+    def draw_error() -> str | None:
+        try:
+            if cuda:
+                torch.cuda.synchronize(device)
+            torch.randn(1, device=device)
+            return None
+        except RuntimeError as e:
+            return f"{type(e).__name__}: {e}"
+
+    err = draw_error()
+    if err is None or not cuda:
+        return err
+    try:
+        g = torch.cuda.CUDAGraph()
+        with torch.cuda.graph(g, stream=torch.cuda.Stream(device=device)):
+            torch.ones(1, device=device).add_(1.0)
+        del g
+    except Exception as e:  # noqa: BLE001 - reported to the caller
+        return f"{err}; the recovery capture failed too ({type(e).__name__}: {e})"
+    err2 = draw_error()
+    return None if err2 is None else f"{err}; still after a recovery capture ({err2})"
 
 
 @contextmanager
