@@ -51,6 +51,15 @@ class SafeGaussianDistribution(GaussianDistribution):
         lo, hi = self.log_std_range
         self._distribution = Normal(mlp_output, torch.exp(self.log_std_param.clamp(lo, hi)))
 
+    def sample(self) -> torch.Tensor:
+        """A draw ``mean + std * N(0, 1)``: what ``torch.normal(mean, std)`` computes (ATen draws
+        ``normal_(0, 1)`` and scales it, same generator offsets), without its host-synchronising check
+        that every std is >= 0 (positive here by construction), which also makes the draw impossible
+        to capture in a CUDA graph (issue 18)."""
+        d = self._distribution
+        with torch.no_grad():
+            return torch.randn_like(d.loc).mul_(d.scale).add_(d.loc)
+
     def set_std_(self, std: float) -> None:
         """Set every std entry to ``std`` (e.g. the lower initial std of a pretrained actor)."""
         lo, hi = self.std_range
