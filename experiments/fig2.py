@@ -16,6 +16,12 @@ the same env-step budget, seeds ``0..--seeds-1``)::
     bc          actor pretrained on reference pairs only (behaviour cloning, no DAgger)
     bc_dagger   BC + DAgger: the amass_init configuration (it shares amass_init's runs)
     eq4         amass_init with the ``eq4`` preset (quadratic eq. 4 terms) instead of ``paper``
+    amass_std1  amass_init with the initial action std of scratch (1.0, not 0.3): at 0.3 rsl-rl's adaptive
+                learning rate sat at its 1e-5 floor for 60 M steps on the H100 (the KL of a 0.3-std policy
+                is ~11x that of a 1.0-std one for the same change of the mean)
+    amass_warmup amass_init whose first 20 PPO iterations (3.9 M env steps at 8192 envs) train the critic
+                alone, the actor frozen: on the H100 the pretrained actor, fine-tuned from a random critic, went
+                from an action rate of 0.7 to 11-46 within its first 10 M steps
 
 The experiment folder ``--out``::
 
@@ -66,6 +72,10 @@ class Arm:
     """Pretrained actor: ``bc`` (reference pairs), ``bc_dagger`` (+ DAgger), ``no_fk`` (w_e = 0), None: scratch."""
     prior_weight: float | None = None
     """Override of lambda_prior (None: the preset's)."""
+    init_std: float | None = None
+    """Override of the pretrained actor's initial action std (None: the preset's ``init_std``, 0.3)."""
+    critic_warmup: int | None = None
+    """PPO iterations that train the critic alone, the pretrained actor frozen (None: the preset's, 0)."""
 
 
 ARMS: dict[str, Arm] = {
@@ -76,6 +86,8 @@ ARMS: dict[str, Arm] = {
     "bc": Arm("paper", "bc"),
     "bc_dagger": Arm("paper", "bc_dagger"),
     "eq4": Arm("eq4", "bc_dagger"),
+    "amass_std1": Arm("paper", "bc_dagger", init_std=1.0),
+    "amass_warmup": Arm("paper", "bc_dagger", critic_warmup=20),
 }
 """Arm name -> configuration (see the module docstring). Arms with equal configurations share runs."""
 PROTOCOL_KEYS = ("tiny", "budget", "num_envs", "eval_iters", "chunk_iters", "eval_envs", "device_kind")
@@ -116,6 +128,11 @@ def make_cfg(spec: dict):
     cfg.max_env_steps = int(spec["budget"])
     if spec["prior_weight"] is not None:
         cfg.env.rewards.prior.weight = float(spec["prior_weight"])
+    if spec.get("init_std") is not None:  # manifests before these fields: the preset's
+        cfg.init_std = float(spec["init_std"])
+    if spec.get("critic_warmup") is not None:
+        cfg.critic_warmup_iterations = int(spec["critic_warmup"])
+
     return cfg
 
 
@@ -264,8 +281,10 @@ def prepare_actors(a, out: Path, motions: Path, kinds: set[str]) -> dict[str, Pa
 
 
 def git_commit() -> str:
-    git = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=Path(__file__).parent)
-    return git.stdout.strip() or "unknown"
+    """The source commit (an exported tree's own, see ``run_folder.code_version``)."""
+    from warploco.rl.run_folder import code_version
+
+    return code_version()
 
 
 def protocol(a, device: str) -> dict:
@@ -359,14 +378,15 @@ def experiment(a) -> int:
     motions = prepare_motions(a, out)
     kinds = {ARMS[g].init for g in groups.values()} - {None}
     actors = prepare_actors(a, out, motions, kinds)
-    runs = []
-    for g in dict.fromkeys(groups.values()):
-        arm = ARMS[g]
-        for s in seeds:
+    runs = []  # seed-major (s0 of every arm, then s1, ...): a job cut short leaves comparable arms
+    for s in seeds:
+        for g in dict.fromkeys(groups.values()):
+            arm = ARMS[g]
             run = out / "runs" / g / f"s{s}"
             run.mkdir(parents=True, exist_ok=True)
             if not (run / "fig2_run.json").exists():
                 spec = {**proto, "group": g, "seed": s, "preset": arm.preset, "prior_weight": arm.prior_weight,
+                        "init_std": arm.init_std, "critic_warmup": arm.critic_warmup,
                         "init": os.path.relpath(actors[arm.init], run) if arm.init else None,
                         "motions": os.path.relpath(motions, run),
                         "device": device, "eval": True, "eval_reserve_s": 5.0 if a.tiny else 60.0,
@@ -471,7 +491,9 @@ def main() -> None:
     p.add_argument("--seeds", type=int, default=3, help="seeds 0..N-1 per arm")
     p.add_argument("--budget", type=float, default=None, help="env steps per run (default: the preset's)")
     p.add_argument("--num-envs", type=int, default=None)
-    p.add_argument("--concurrent", type=int, default=3, help="runs at once on the device")
+    p.add_argument("--concurrent", type=int, default=1,
+                   help="runs at once on the device (H100, paper preset: 3 at once trained at 211 k env steps/s each, "
+                   "633 k in all, below one alone on the CUDA-graph path, 725 k)")  # fmt: skip
     p.add_argument("--time-limit-s", type=float, default=540.0, help="wall time of this job")
     p.add_argument("--grace-s", type=float, default=45.0, help="after the limit, workers are stopped")
     p.add_argument("--min-job-s", type=float, default=None, help="start no worker with less time left")

@@ -16,7 +16,10 @@
 #   bash experiments/gpu_lease.sh fig2 [LIMIT_S] [ACTOR]     issue 20: experiments/fig2.py (amass_init vs scratch, 3 seeds)
 #                                                             one job of its chain (a second call on the same machine
 #                                                             continues); amass_init's actor: ACTOR (default the
-#                                                             committed tracking-PPO actor) -> $OUT/fig2.tgz
+#                                                             committed tracking-PPO actor; FIG2_ARGS: more options,
+#                                                             e.g. "--budget 60e6 --eval-every 10e6 --arms
+#                                                             amass_init,scratch,amass_std1") -> $OUT/fig2.tgz,
+#                                                             $OUT/fig2_checkpoints.tgz (each run's newest model_*.pt)
 #   bash experiments/gpu_lease.sh retarget [CLIPS]            experiments/retarget_bench.py -> $OUT/retarget.tgz
 #   bash experiments/gpu_lease.sh pretrain                    experiments/gpu_pretrain.py -> $OUT/pretrain.tgz
 #   bash experiments/gpu_lease.sh mpc_dagger [LIMIT_S]        experiments/mpc_dagger.py (MPC on MuJoCo Warp) -> $OUT/mpc_dagger.tgz
@@ -124,11 +127,13 @@ case $job in
     lib
     actor=${3:-experiments/results/2026-12-21-h100-issue17-tracking-ppo/actor_ppo.pt}
     timeout $((${2:-480} + 90)) python experiments/fig2.py --out /tmp/fig2 --motions /tmp/lib/default.npz \
-      --actor "$actor" --time-limit-s "${2:-480}" 2>&1 | grep -v "nefc\|disable the print" | tail -40
+      --actor "$actor" --time-limit-s "${2:-480}" ${FIG2_ARGS:-} 2>&1 | grep -v "nefc\|disable the print" | tail -40
     python experiments/plot_fig2.py /tmp/fig2 2>&1 | tail -8
     mkdir -p /tmp/o_fig2 && (cd /tmp/fig2 && find . -name "*.csv" -o -name "*.json" -o -name "*.png" -o -name "*.log" \
       | tar cf - -T - | tar xf - -C /tmp/o_fig2)  # not the checkpoints or rollouts
     pack /tmp/o_fig2 fig2
+    # the newest checkpoint of every run, apart (not for the repo): C MuJoCo evaluates them on the CPU
+    (cd /tmp/fig2 && find runs -name "model_*.pt" | tar czf "$OUT/fig2_checkpoints.tgz" -T -)
     ;;
   retarget)
     o=/tmp/o_rt

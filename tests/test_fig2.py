@@ -183,6 +183,16 @@ def test_arm_groups_and_concurrency_window(tmp_path):
     assert fig2.run_groups(["bc_dagger"], {"amass_init": "amass_init"}) == {"bc_dagger": "amass_init"}
     with pytest.raises(ValueError, match="unknown arm"):
         fig2.run_groups(["amass", "scratch"])
+    # the init ablations are their own runs and reach the run's TrainCfg; an older manifest (no such keys): preset's
+    g = fig2.run_groups(["amass_init", "amass_std1", "amass_warmup"])
+    assert g == {"amass_init": "amass_init", "amass_std1": "amass_std1", "amass_warmup": "amass_warmup"}
+    spec = {"tiny": True, "preset": "paper", "num_envs": 8, "budget": 64, "prior_weight": None}
+    base = fig2.make_cfg(spec)
+    assert (base.init_std, base.critic_warmup_iterations) == (0.3, 0)
+    std1 = fig2.make_cfg({**spec, "init_std": fig2.ARMS["amass_std1"].init_std, "critic_warmup": None})
+    warm = fig2.make_cfg({**spec, "init_std": None, "critic_warmup": fig2.ARMS["amass_warmup"].critic_warmup})
+    assert (std1.init_std, std1.critic_warmup_iterations) == (1.0, 0)
+    assert (warm.init_std, warm.critic_warmup_iterations) == (0.3, 20)
     # two runs at 100 and 300 env steps/s, overlapping on [t = 5, 10]: 400 env steps/s over 5 s
     rows_a = [{"wall_s": w, "env_steps": 100 * w} for w in range(0, 11)]  # ends at t = 10
     rows_b = [{"wall_s": w, "env_steps": 300 * w} for w in range(0, 11)]  # ends at t = 15

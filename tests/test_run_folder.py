@@ -318,3 +318,28 @@ def test_ctrl_c_outside_training_is_one_line(monkeypatch, caplog):
     monkeypatch.setattr(cli, "_commands", lambda: {"slow": compiling, "other": compiling})
     assert _cli(["slow"], caplog) == 130
     assert _one_error(caplog) == "interrupted (Ctrl-C)"
+
+
+def test_code_version_of_an_exported_tree_is_its_snapshot_commit(tmp_path):
+    """A tree exported by ``git archive`` (what a GPU job runs) may sit inside another checkout whose HEAD is not
+    the exported commit (a GPU Fig. 2 job recorded the outer checkout's baff19d for tree 6d40c8b): the tree's
+    .snap_rev wins over git; without it, git or the package version answers as before."""
+    import importlib.util
+    import shutil
+
+    from warploco.rl import run_folder
+
+    pkg = tmp_path / "warploco" / "rl"
+    pkg.mkdir(parents=True)
+    shutil.copy(run_folder.__file__, pkg / "run_folder.py")
+
+    def load():
+        spec = importlib.util.spec_from_file_location("exported_run_folder", pkg / "run_folder.py")
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        return mod
+
+    (tmp_path / run_folder.SNAPSHOT_REV_FILE).write_text("6d40c8b\n")
+    assert load().code_version() == "6d40c8b (exported tree)"
+    (tmp_path / run_folder.SNAPSHOT_REV_FILE).unlink()
+    assert "6d40c8b" not in load().code_version()

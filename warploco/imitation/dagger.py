@@ -40,6 +40,7 @@ import torch
 
 from warploco import robot
 from warploco.config import EnvCfg
+from warploco.imitation import diffsim as DS
 from warploco.imitation import pretrain as P
 from warploco.imitation.motion_lib import MotionLibrary
 from warploco.kernels import observations as k_obs
@@ -105,7 +106,7 @@ def tilt_quat_torch(q: torch.Tensor) -> torch.Tensor:
 def tilt_angle_sq_torch(qa: torch.Tensor, qb: torch.Tensor) -> torch.Tensor:
     """Squared angle [rad^2] between the tilts of two orientations. (..., 4) -> (...)."""
     ta = tilt_quat_torch(qa)
-    ta = ta * torch.tensor([1.0, -1.0, -1.0, -1.0], device=ta.device)
+    ta = DS.qconj(ta)
     rel = _qmul(ta, tilt_quat_torch(qb))
     angle = 2.0 * torch.atan2(rel[..., 1:].norm(dim=-1), rel[..., 0].abs())
     return angle.square()

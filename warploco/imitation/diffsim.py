@@ -209,6 +209,12 @@ def qmul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     )  # fmt: skip
 
 
+def qconj(q: torch.Tensor) -> torch.Tensor:
+    """Conjugate (w, -x, -y, -z), from the tensor alone: no host constant to copy (which a CUDA graph
+    capture refuses). (..., 4) -> (..., 4)."""
+    return torch.cat([q[..., :1], -q[..., 1:]], -1)
+
+
 def tilt(q: torch.Tensor) -> torch.Tensor:
     """Orientation with its heading removed, ``yaw(-heading) * q``. (..., 4) -> (..., 4)."""
     w, x, y, z = q.unbind(-1)
@@ -219,7 +225,7 @@ def tilt(q: torch.Tensor) -> torch.Tensor:
 
 def tilt_err_sq(q_sim: torch.Tensor, q_ref: torch.Tensor) -> torch.Tensor:
     """``4 |vec(tilt(q_ref)^-1 tilt(q_sim))|^2`` = 4 sin^2(theta/2) [~rad^2], smooth. (..., 4) -> (...)."""
-    a = tilt(q_ref) * torch.tensor([1.0, -1.0, -1.0, -1.0], device=q_ref.device, dtype=q_ref.dtype)
+    a = qconj(tilt(q_ref))
     rel = qmul(a, tilt(q_sim))
     return 4.0 * rel[..., 1:].square().sum(-1) / rel.square().sum(-1)
 
@@ -415,7 +421,7 @@ def expert_targets(
         zero = torch.zeros(n, 3)
         tq = tilt(rn)
         ee = fk(zero, tq / tq.norm(dim=-1, keepdim=True), qn)
-        a = tilt(refs[2]) * torch.tensor([1.0, -1.0, -1.0, -1.0])
+        a = qconj(tilt(refs[2]))
         rel = qmul(a, tilt(rn))
         res = torch.cat([
             np.sqrt(w.w_q) * (qn - refs[0]), np.sqrt(w.w_e) * (ee - refs[1]).reshape(n, -1),

@@ -50,9 +50,19 @@ def sha256(path: str | os.PathLike) -> str:
     return h.hexdigest()
 
 
+SNAPSHOT_REV_FILE = ".snap_rev"
+"""A file at the root of an exported source tree (``git archive`` of a commit, e.g. the tree a GPU
+job runs) that names the commit it was exported from: read before git, because such a tree can sit
+inside another checkout whose HEAD is not the exported commit."""
+
+
 def code_version() -> str:
-    """``git describe --always --dirty`` of the source tree, else the installed package version."""
+    """The exported tree's commit (:data:`SNAPSHOT_REV_FILE`), else ``git describe --always --dirty``
+    of the source tree, else the installed package version."""
     here = Path(__file__).resolve().parent
+    snap = here.parents[1] / SNAPSHOT_REV_FILE
+    if snap.is_file() and snap.read_text().strip():
+        return f"{snap.read_text().strip()} (exported tree)"
     try:
         out = subprocess.run(
             ["git", "describe", "--always", "--dirty", "--tags"],
