@@ -37,7 +37,6 @@ def main() -> None:
     if a.init is not None:
         apply_pretrained_actor(runner, a.init, init_std=cfg.init_std)
     a.out.mkdir(parents=True, exist_ok=True)
-    runner._saving = True  # a save outside learn()
     runner.save(str(a.out / "model_0.pt"))
     print(f"wrote {a.out / 'model_0.pt'} (preset {a.preset}, init {a.init or 'none: random actor'})")
 
