@@ -19,7 +19,10 @@
 #                                                             committed tracking-PPO actor; FIG2_ARGS: more options,
 #                                                             e.g. "--budget 60e6 --eval-every 10e6 --arms
 #                                                             amass_init,scratch,amass_std1") -> $OUT/fig2.tgz,
-#                                                             $OUT/fig2_checkpoints.tgz (each run's newest model_*.pt)
+#                                                             $OUT/fig2_checkpoints.tgz (each run's newest model_*.pt).
+#                                                             LIMIT_S >= 240: a worker keeps two evaluations
+#                                                             (60 s each until measured) and 20 s of start-up in
+#                                                             reserve, and a fresh machine compiles for ~50 s first
 #   bash experiments/gpu_lease.sh retarget [CLIPS]            experiments/retarget_bench.py -> $OUT/retarget.tgz
 #   bash experiments/gpu_lease.sh pretrain                    experiments/gpu_pretrain.py -> $OUT/pretrain.tgz
 #   bash experiments/gpu_lease.sh mpc_dagger [LIMIT_S]        experiments/mpc_dagger.py (MPC on MuJoCo Warp) -> $OUT/mpc_dagger.tgz
