@@ -58,6 +58,7 @@ from pathlib import Path
 from plot_fig2 import read_csv, stops_rising, window_rate, write_csv  # experiments/ is this script's folder
 
 from warploco.atomic import write_text_atomic
+from warploco.rl.run_folder import code_version  # an exported tree's own commit (.snap_rev)
 
 log = logging.getLogger("fig2")
 
@@ -280,13 +281,6 @@ def prepare_actors(a, out: Path, motions: Path, kinds: set[str]) -> dict[str, Pa
     return paths
 
 
-def git_commit() -> str:
-    """The source commit (an exported tree's own, see ``run_folder.code_version``)."""
-    from warploco.rl.run_folder import code_version
-
-    return code_version()
-
-
 def protocol(a, device: str) -> dict:
     """The settings every run of the experiment shares (checked against the manifest on resume)."""
     from warploco.rl import presets
@@ -402,7 +396,7 @@ def experiment(a) -> int:
     wall = time.time() - t_sched
     after = {r: run_state(r) for r in runs}
     gained = sum(after[r]["env_steps"] - before[r]["env_steps"] for r in runs)
-    job = {"start": t0, "wall_s": time.time() - t0, "card": device_name(device), "commit": git_commit(),
+    job = {"start": t0, "wall_s": time.time() - t0, "card": device_name(device), "commit": code_version(),
            "concurrent": a.concurrent, "env_steps_gained": gained,
            "aggregate_env_steps_per_s": gained / wall if wall > 0 else math.nan,
            "failed": [str(r) for r, c in codes.items() if c]}  # fmt: skip
@@ -434,7 +428,7 @@ def measure(a) -> int:
     a.out.mkdir(parents=True, exist_ok=True)
     proto, motions = protocol(a, device), prepare_motions(a, a.out)
     iters = a.probe_iterations or (4 if a.tiny else 30)
-    res = {"card": device_name(device), "commit": git_commit(), "probe_iterations": iters, "concurrency": [],
+    res = {"card": device_name(device), "commit": code_version(), "probe_iterations": iters, "concurrency": [],
            "env_alone": [], "ppo_single": []}  # fmt: skip
 
     def probe(n: int, num_envs: int, tag: str) -> dict:

@@ -222,7 +222,8 @@ class TrackingEnv:
     def step(self, action: torch.Tensor) -> dict:
         """Apply ``action`` (N, 19) [action units]; returns the reward, ``fell`` / ``truncated`` (N,), the
         observation reached (``obs_next``, before any reset) and the observation to act on next (``obs``: reset envs
-        start a new episode), and the lengths of the episodes that ended."""
+        start a new episode), the envs that restarted (``restarted``, ascending) and the lengths of the episodes that
+        ended."""
         from warploco.imitation.dagger import tilt_angle_sq_torch
 
         r = self.roll
@@ -242,16 +243,17 @@ class TrackingEnv:
         else:
             obs_next = self.obs(ee)
         done = fell | truncated
-        lengths = self.steps[done].clone()
-        if bool(done.any()):
-            idx = torch.nonzero(done).squeeze(1).cpu().numpy()
-            r.start(self._draw(len(idx)), envs=idx, joint_offset=self._noise(len(idx)))
-            self.steps[done] = 0
+        idx = torch.nonzero(done).squeeze(1)  # the step's one host sync: the restarts are drawn on the host
+        lengths = self.steps[idx]
+        if len(idx):
+            k = len(idx)
+            r.start(self._draw(k), envs=idx.cpu().numpy(), joint_offset=self._noise(k))
+            self.steps[idx] = 0
             obs = self.obs()  # (warp: start rebuilt the observations)
         else:
             obs = obs_next
         return {"reward": reward, "fell": fell, "truncated": truncated, "obs_next": obs_next, "obs": obs,
-                "lengths": lengths, "lengths_fell": fell[done], "joint_err": jerr}  # fmt: skip
+                "restarted": idx, "lengths": lengths, "lengths_fell": fell[idx], "joint_err": jerr}  # fmt: skip
 
 
 def export_actor(student, template: Path, path: Path, obs: torch.Tensor, env_cfg, meta: dict) -> None:
@@ -421,9 +423,8 @@ def main(argv=None) -> None:
                 jerr_t.append(s["joint_err"].mean())
                 o = s["obs"]
                 v = v_reached  # V of the next observation: the reached state's, except where an episode restarted
-                if len(s["lengths"]):
-                    v = v.clone()
-                    v[done] = critic(o[done]).squeeze(-1)
+                if len(s["restarted"]):  # (v_reached is not stored: nv is a new tensor)
+                    v[s["restarted"]] = critic(o[s["restarted"]]).squeeze(-1)
         ended = torch.cat(ended_t).tolist()
         ended_fell = torch.cat(ended_fell_t).tolist()
         jerrs = torch.stack(jerr_t).double().cpu().numpy()

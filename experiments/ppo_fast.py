@@ -43,6 +43,8 @@ from pathlib import Path
 
 import torch
 
+from warploco.rl.fast_ppo import CAPTURE_MODES
+
 PATHS = {
     "stock": {"fast": False},
     "fast_eager": {"fast": True, "cuda_graph": False},
@@ -268,7 +270,7 @@ def main() -> None:
     p.add_argument(
         "--capture-error-mode",
         default="global",
-        choices=("global", "thread_local", "relaxed"),
+        choices=CAPTURE_MODES,
         help="the fast paths' torch.cuda.graph capture_error_mode (algorithm.cuda_graph_capture_mode)",
     )
     p.add_argument("--out", type=Path, required=True)

@@ -77,37 +77,12 @@ class DaggerCfg:
 
 
 # --------------------------------------------------------------------------------------------
-# Quaternion helpers (torch, (w, x, y, z))
-
-
-def _qmul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    aw, ax, ay, az = a.unbind(-1)
-    bw, bx, by, bz = b.unbind(-1)
-    return torch.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        -1,
-    )
-
-
-def tilt_quat_torch(q: torch.Tensor) -> torch.Tensor:
-    """:func:`warploco.imitation.pretrain.tilt_quat` in torch. (..., 4) -> (..., 4)."""
-    w, x, y, z = q.unbind(-1)
-    yaw = torch.atan2(2.0 * (x * y + w * z), 1.0 - 2.0 * (y * y + z * z))
-    zero = torch.zeros_like(yaw)
-    unyaw = torch.stack([torch.cos(-0.5 * yaw), zero, zero, torch.sin(-0.5 * yaw)], -1)
-    return _qmul(unyaw, q)
+# Tilt error (torch, (w, x, y, z); the quaternion helpers are diffsim's)
 
 
 def tilt_angle_sq_torch(qa: torch.Tensor, qb: torch.Tensor) -> torch.Tensor:
     """Squared angle [rad^2] between the tilts of two orientations. (..., 4) -> (...)."""
-    ta = tilt_quat_torch(qa)
-    ta = DS.qconj(ta)
-    rel = _qmul(ta, tilt_quat_torch(qb))
+    rel = DS.qmul(DS.qconj(DS.tilt(qa)), DS.tilt(qb))
     angle = 2.0 * torch.atan2(rel[..., 1:].norm(dim=-1), rel[..., 0].abs())
     return angle.square()
 
