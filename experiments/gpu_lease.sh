@@ -3,7 +3,7 @@
 # snapshot of a commit (`git archive HEAD` into .snap/, so uncommitted edits never travel into a
 # measurement). Each job writes its files into one tarball under $OUT (the tool returns <= 8 files).
 #
-#   bash experiments/gpu_lease.sh train SEED [TIME_LIMIT_S]   paper preset from scratch, periodic strict eval
+#   bash experiments/gpu_lease.sh train SEED [TIME_LIMIT_S]   PRESET (default paper) from scratch, periodic strict eval
 #                                                             every 10 M steps, final eval in MuJoCo Warp
 #                                                             and C MuJoCo (held-out seed) -> $OUT/train_sSEED.tgz
 #   bash experiments/gpu_lease.sh committed                   the committed seed-0 ONNX policy in both engines
@@ -81,16 +81,17 @@ case $job in
   train)
     seed=${2:?seed}
     limit=${3:-330}
-    o=/tmp/o_s$seed
+    pre=${PRESET:-paper}
+    o=/tmp/o_${pre}_s$seed
     mkdir -p "$o"
     lib
-    timeout $((limit + 150)) python experiments/gpu_train.py --out "$o" --run /tmp/run_s$seed --preset paper \
+    timeout $((limit + 150)) python experiments/gpu_train.py --out "$o" --run /tmp/run_${pre}_s$seed --preset "$pre" \
       --seed "$seed" --motions /tmp/lib/default.npz --time-limit-s "$limit" --eval-every 10e6 ${TRAIN_ARGS:-} 2>&1 | tee "$o/log.txt"
     if [[ -f $o/checkpoint.pt ]]; then
       timeout 150 python -m warploco.cli eval --checkpoint "$o/checkpoint.pt" --engine mujoco --num-envs 320 \
         --workers 15 --out "$o/eval_mujoco.csv" 2>&1 | tail -16 | tee -a "$o/log.txt"
     fi
-    pack "$o" "train_s$seed"
+    pack "$o" "train_${pre}_s$seed"
     ;;
   committed)  # the committed seed-0 policy (ONNX + v2 sidecar) in both engines, held-out seed
     o=/tmp/o_committed
