@@ -22,6 +22,12 @@ the same env-step budget, seeds ``0..--seeds-1``)::
     amass_warmup amass_init whose first 20 PPO iterations (3.9 M env steps at 8192 envs) train the critic
                 alone, the actor frozen: on the H100 the pretrained actor, fine-tuned from a random critic, went
                 from an action rate of 0.7 to 11-46 within its first 10 M steps
+    amass_lowlr amass_init whose PPO starts at the adaptive schedule's floor learning rate (1e-5, not 1e-3; the
+                schedule raises it x1.5 per minibatch while the KL stays under half its target): rsl-rl adapts the
+                rate after each minibatch step, and on the H100 the first actor update of amass_warmup took it from
+                1e-3 to the floor (>= 12 of its 20 minibatch steps saw the KL above twice its target) while the
+                mean episode fell from 118 to 20 steps: that one update undid the pretraining
+    amass_warmup_lowlr  both: 20 critic-only iterations, then PPO from the 1e-5 learning rate
 
 The experiment folder ``--out``::
 
@@ -77,6 +83,8 @@ class Arm:
     """Override of the pretrained actor's initial action std (None: the preset's ``init_std``, 0.3)."""
     critic_warmup: int | None = None
     """PPO iterations that train the critic alone, the pretrained actor frozen (None: the preset's, 0)."""
+    learning_rate: float | None = None
+    """Initial PPO learning rate (None: the preset's, 1e-3); the adaptive KL schedule still moves it."""
 
 
 ARMS: dict[str, Arm] = {
@@ -89,6 +97,8 @@ ARMS: dict[str, Arm] = {
     "eq4": Arm("eq4", "bc_dagger"),
     "amass_std1": Arm("paper", "bc_dagger", init_std=1.0),
     "amass_warmup": Arm("paper", "bc_dagger", critic_warmup=20),
+    "amass_lowlr": Arm("paper", "bc_dagger", learning_rate=1e-5),
+    "amass_warmup_lowlr": Arm("paper", "bc_dagger", critic_warmup=20, learning_rate=1e-5),
 }
 """Arm name -> configuration (see the module docstring). Arms with equal configurations share runs."""
 PROTOCOL_KEYS = ("tiny", "budget", "num_envs", "eval_iters", "chunk_iters", "eval_envs", "device_kind")
@@ -133,6 +143,8 @@ def make_cfg(spec: dict):
         cfg.init_std = float(spec["init_std"])
     if spec.get("critic_warmup") is not None:
         cfg.critic_warmup_iterations = int(spec["critic_warmup"])
+    if spec.get("learning_rate") is not None:
+        cfg.runner.algorithm.learning_rate = float(spec["learning_rate"])
 
     return cfg
 
@@ -381,6 +393,7 @@ def experiment(a) -> int:
             if not (run / "fig2_run.json").exists():
                 spec = {**proto, "group": g, "seed": s, "preset": arm.preset, "prior_weight": arm.prior_weight,
                         "init_std": arm.init_std, "critic_warmup": arm.critic_warmup,
+                        "learning_rate": arm.learning_rate,
                         "init": os.path.relpath(actors[arm.init], run) if arm.init else None,
                         "motions": os.path.relpath(motions, run),
                         "device": device, "eval": True, "eval_reserve_s": 5.0 if a.tiny else 60.0,

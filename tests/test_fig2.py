@@ -193,6 +193,13 @@ def test_arm_groups_and_concurrency_window(tmp_path):
     warm = fig2.make_cfg({**spec, "init_std": None, "critic_warmup": fig2.ARMS["amass_warmup"].critic_warmup})
     assert (std1.init_std, std1.critic_warmup_iterations) == (1.0, 0)
     assert (warm.init_std, warm.critic_warmup_iterations) == (0.3, 20)
+    assert base.runner.algorithm.learning_rate == 1e-3  # the preset's, also for manifests without the key
+    both = fig2.ARMS["amass_warmup_lowlr"]
+    low = fig2.make_cfg(
+        {**spec, "init_std": None, "critic_warmup": both.critic_warmup, "learning_rate": both.learning_rate}
+    )
+    assert (low.runner.algorithm.learning_rate, low.critic_warmup_iterations) == (1e-5, 20)
+    assert fig2.run_groups(["amass_lowlr"]) == {"amass_lowlr": "amass_lowlr"}  # its own runs
     # two runs at 100 and 300 env steps/s, overlapping on [t = 5, 10]: 400 env steps/s over 5 s
     rows_a = [{"wall_s": w, "env_steps": 100 * w} for w in range(0, 11)]  # ends at t = 10
     rows_b = [{"wall_s": w, "env_steps": 300 * w} for w in range(0, 11)]  # ends at t = 15
