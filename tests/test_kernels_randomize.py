@@ -203,9 +203,10 @@ def test_pushes_apply_the_force_for_the_stated_duration(cpu):
         timer, left = (wp.zeros(n, dtype=wp.int32, device=cpu) for _ in range(2))
         vec = wp.zeros(n, dtype=wp.vec3, device=cpu)
         xfrc = wp.zeros((n, nbody), dtype=wp.spatial_vector, device=cpu)
+        qpos = wp.array(np.tile(np.r_[0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0], (n, 1)), dtype=float, device=cpu)
         forces = []
         for _ in range(steps):
-            kr.pushes(p, root, rng_state, timer, left, vec, xfrc)
+            kr.pushes(p, root, rng_state, timer, left, vec, qpos, xfrc)
             forces.append(xfrc.numpy().copy())
         return np.stack(forces)  # (steps, n, nbody, 6)
 
@@ -228,6 +229,60 @@ def test_pushes_apply_the_force_for_the_stated_duration(cpu):
         for s in starts:  # one constant force per push, magnitude in range
             seg = f[s : s + k, i, root, :2]
             assert np.all(seg == seg[0]) and 100.0 - 1e-3 <= np.linalg.norm(seg[0]) <= 250.0 + 1e-3
+
+
+def _yawed_qpos(yaw: np.ndarray) -> np.ndarray:
+    """Free-joint qpos rows (pelvis at 1 m) whose heading is ``yaw``, tilted 0.2 rad about x as well."""
+    q = np.zeros((len(yaw), 7))
+    qz = np.stack([np.cos(yaw / 2), np.zeros_like(yaw), np.zeros_like(yaw), np.sin(yaw / 2)], axis=1)
+    qx = np.array([np.cos(0.1), np.sin(0.1), 0.0, 0.0])  # a roll does not change the heading
+    w1, x1, y1, z1 = qz.T
+    w2, x2, y2, z2 = qx
+    q[:, 2] = 1.0
+    w = w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2
+    x = w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2
+    y = w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2
+    z = w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2
+    q[:, 3:] = np.stack([w, x, y, z], axis=1)
+    return q
+
+
+@pytest.mark.parametrize("angle", [np.pi / 2, -np.pi / 2])
+def test_pushes_along_the_heading_frame(cpu, rng, angle):
+    """push_heading_angle: every push points at that angle from the pelvis's heading (NumPy oracle), with the
+    magnitudes and start steps of the uniform mode (the same random stream)."""
+    n, root, nbody, steps = 16, 1, 3, 60
+    yaw = rng.uniform(-np.pi, np.pi, n)
+    kw = dict(push_force=(100.0, 250.0), push_duration_s=0.1, push_interval_s=(0.4, 0.6))
+
+    def record(heading):
+        p = params(**kw, push_heading_angle=heading)
+        rng_state = seeded(n, 3, cpu)
+        timer, left = (wp.zeros(n, dtype=wp.int32, device=cpu) for _ in range(2))
+        vec = wp.zeros(n, dtype=wp.vec3, device=cpu)
+        xfrc = wp.zeros((n, nbody), dtype=wp.spatial_vector, device=cpu)
+        qpos = wp.array(_yawed_qpos(yaw), dtype=float, device=cpu)
+        out = []
+        for _ in range(steps):
+            kr.pushes(p, root, rng_state, timer, left, vec, qpos, xfrc)
+            out.append(xfrc.numpy()[:, root, :3].copy())
+        return np.stack(out)  # (steps, n, 3)
+
+    lateral, uniform = record(angle), record(None)
+    mag = np.linalg.norm(lateral, axis=-1)
+    np.testing.assert_allclose(mag, np.linalg.norm(uniform, axis=-1), rtol=1e-5, atol=1e-4)  # same pushes
+    on = mag > 0
+    assert on.any(axis=0).all()
+    want = np.stack([np.cos(yaw + angle), np.sin(yaw + angle)], axis=1)  # (n, 2)
+    got = lateral[..., :2] / np.where(on, mag, 1.0)[..., None]
+    np.testing.assert_allclose(got[on], np.broadcast_to(want, lateral[..., :2].shape)[on], atol=1e-5)
+    assert np.all(lateral[..., 2] == 0)
+
+
+def test_push_heading_angle_must_be_finite():
+    for bad in (float("nan"), float("inf"), True, "left"):
+        with pytest.raises(ValueError, match="push_heading_angle"):
+            DomainRandCfg(enabled=True, push_heading_angle=bad).validate()
 
 
 def test_observation_noise_per_term_within_bounds(cpu, rng):

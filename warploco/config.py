@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import math
 import types
 import typing
 from dataclasses import dataclass, field
@@ -352,6 +353,9 @@ class DomainRandCfg:
     """Push force magnitude [N] (>= 0), horizontal, direction uniform."""
     push_duration_s: float = 0.0
     """How long a push lasts [s] (>= 0; rounded to whole policy steps)."""
+    push_heading_angle: float | None = None
+    """Direction of every push in the pelvis's heading frame at the push's start [rad] (pi / 2: to the
+    robot's left, -pi / 2: its right); None (training): uniform. The robustness table's lateral pushes."""
 
     def validate(self) -> None:
         """``ValueError`` naming the first bad field (checked whether or not ``enabled``)."""
@@ -378,6 +382,9 @@ class DomainRandCfg:
         for name in ("noise_ang_vel", "noise_gravity", "noise_joint_pos", "noise_joint_vel", "push_duration_s"):
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"domain_rand.{name} must be >= 0, got {getattr(self, name)}")
+        a = self.push_heading_angle
+        if a is not None and (isinstance(a, bool) or not isinstance(a, (int, float)) or not math.isfinite(a)):
+            raise ValueError(f"domain_rand.push_heading_angle must be None or a finite angle [rad], got {a!r}")
 
 
 @dataclass(kw_only=True)

@@ -353,6 +353,7 @@ class H1GoalEnv:
                 self.push_timer,
                 self.push_left,
                 self.push_vec,
+                d.qpos,
                 d.xfrc_applied,
             )
         for _ in range(cfg.sim.decimation):
@@ -578,7 +579,9 @@ class H1GoalEnv:
 
     def set_command(self, command: torch.Tensor) -> dict[str, torch.Tensor]:
         """Set every env's goal and rebuild the observations with it, so that the next :meth:`step`'s
-        policy input already holds this goal (the evaluation schedule; no one-step command lag).
+        policy input already holds this goal (the evaluation schedule; no one-step command lag). With
+        domain randomisation on, the rebuilt policy observation gets its noise again (a fresh draw, as
+        :meth:`step` gives it).
 
         Args:
             command: Shape (num_envs, 9): vx*, vy* [m/s] heading frame, yaw rate* [rad/s], left and
@@ -592,6 +595,8 @@ class H1GoalEnv:
         self._command_t.copy_(command)
         with wp.ScopedDevice(self.device):
             self._observations()
+            if self.domain_rand:
+                k_rand.observation_noise(self.dr_params, self.dr_rng, self.obs_policy)
         return self.obs
 
     def capture(self) -> None:

@@ -112,6 +112,9 @@ class DomainRandParams:
     push_force: wp.vec2
     push_steps: int
     """Policy steps a push lasts."""
+    push_heading: int
+    """1: every push along ``push_angle`` in the pelvis heading frame; 0: direction uniform."""
+    push_angle: float
 
 
 def domain_rand_params(cfg: DomainRandCfg, policy_dt: float, obs_cfg) -> DomainRandParams:
@@ -145,6 +148,8 @@ def domain_rand_params(cfg: DomainRandCfg, policy_dt: float, obs_cfg) -> DomainR
     k_hi = max(k_lo, min(int(round(hi / policy_dt)), 2**30))
     p.push_interval = wp.vec2i(k_lo, k_hi)
     p.push_steps = int(round(cfg.push_duration_s / policy_dt))
+    p.push_heading = 0 if cfg.push_heading_angle is None else 1
+    p.push_angle = 0.0 if cfg.push_heading_angle is None else float(cfg.push_heading_angle)
     return p
 
 
@@ -434,6 +439,7 @@ def _pushes(
     push_timer: wp.array[wp.int32],
     push_left: wp.array[wp.int32],
     push_vec: wp.array[wp.vec3],
+    qpos: wp.array2d[float],
     xfrc_applied: wp.array2d[wp.spatial_vector],
 ):
     i = wp.tid()
@@ -441,7 +447,11 @@ def _pushes(
     if t <= 0:
         s = rng_state[i]
         mag = wp.randf(s, params.push_force[0], params.push_force[1])
-        ang = wp.randf(s, -wp.pi, wp.pi)
+        ang = wp.randf(s, -wp.pi, wp.pi)  # drawn in both modes: the random stream does not depend on the mode
+        if params.push_heading == 1:  # the free joint's quaternion (w, x, y, z) at qpos[3:7] -> heading yaw
+            qw, qx, qy, qz = qpos[i, 3], qpos[i, 4], qpos[i, 5], qpos[i, 6]
+            yaw = wp.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+            ang = yaw + params.push_angle
         t = wp.randi(s, params.push_interval[0], params.push_interval[1] + 1)
         rng_state[i] = s
         push_vec[i] = wp.vec3(mag * wp.cos(ang), mag * wp.sin(ang), 0.0)
@@ -454,26 +464,30 @@ def _pushes(
     xfrc_applied[i, root_body] = wp.spatial_vector(f[0], f[1], f[2], 0.0, 0.0, 0.0)
 
 
-def pushes(params, root_body: int, rng_state, push_timer, push_left, push_vec, xfrc_applied) -> None:
+def pushes(params, root_body: int, rng_state, push_timer, push_left, push_vec, qpos, xfrc_applied) -> None:
     """Once per policy step, before the physics substeps: count the push timer down; when it runs out
-    start a push (force magnitude uniform in ``push_force``, horizontal direction uniform, next start
-    after ``push_interval`` steps); while a push lasts (``push_steps`` policy steps) write its force
-    on the pelvis to ``xfrc_applied`` (MuJoCo layout: force, then torque), else zero. Graph-capturable.
+    start a push (force magnitude uniform in ``push_force``; horizontal direction uniform, or
+    ``push_angle`` in the pelvis heading frame of ``qpos`` at that step when ``push_heading``; next start
+    after ``push_interval`` steps); while a push lasts (``push_steps`` policy steps) write its force on
+    the pelvis to ``xfrc_applied`` (MuJoCo layout: force, then torque), else zero. Graph-capturable.
 
-    Shapes: rng_state (N,) uint32; push_timer, push_left (N,) int32; push_vec (N,) vec3;
-    xfrc_applied (N, nbody) spatial_vector.
+    Shapes: rng_state (N,) uint32; push_timer, push_left (N,) int32; push_vec (N,) vec3; qpos (N, nq)
+    float32 (free joint first); xfrc_applied (N, nbody) spatial_vector.
     """
     n = rng_state.shape[0]
     dev = rng_state.device
     _check("push_timer", push_timer, wp.int32, (n,), dev)
     _check("push_left", push_left, wp.int32, (n,), dev)
     _check("push_vec", push_vec, wp.vec3, (n,), dev)
+    _check("qpos", qpos, wp.float32, (n, None), dev)
     _check("xfrc_applied", xfrc_applied, wp.spatial_vector, (n, None), dev)
+    if qpos.shape[1] < 7:
+        raise ValueError(f"qpos: {qpos.shape[1]} columns, expected >= 7 (a free joint first)")
     wp.launch(
         _pushes,
         dim=n,
         inputs=[params, int(root_body)],
-        outputs=[rng_state, push_timer, push_left, push_vec, xfrc_applied],
+        outputs=[rng_state, push_timer, push_left, push_vec, qpos, xfrc_applied],
         device=dev,
     )
 

@@ -582,19 +582,10 @@ def robustness_rows(
     of |v_xy - v*_xy| [m/s] and |yaw rate| [rad/s]; ``None`` with no such step), ``stand_drift``
     (the standing envs' mean |v_xy| over those steps).
     """
-    from warploco.kernels.commands import default_hand_positions
-    from warploco.rl.gate import fall_upper_bound
-
     spec = policy.spec
     dt = spec.policy_dt
-    T = int(round(horizon_s / dt))
     m = model_for(spec, str(policy.source))
-    cmd = np.zeros((T, num_envs, 9))
-    walk = np.arange(num_envs) % 2 == 1
-    cmd[:, walk, 0] = walk_vx
-    cmd[:, :, 3:] = default_hand_positions(m).reshape(6)
-    tt = np.arange(T) * dt
-    steady = (tt >= settle_s) & ~((tt >= push_start_s) & (tt < push_start_s + 0.3 + 1.0))
+    cmd, walk, steady = robustness_schedule(num_envs, horizon_s, dt, walk_vx, push_start_s, settle_s, model=m)
     rows_in = dict(perturbations or robustness_perturbations(obs_noise, push_start_s=push_start_s))
     runs = [(name, policy, p) for name, p in rows_in.items()]
     if baseline:
@@ -602,34 +593,64 @@ def robustness_rows(
     rows = []
     for name, pol, p in runs:
         r = rollout(pol, cmd, dt_policy=dt, seed=seed, model=m, perturb=p)
-        fell_env = r["fell"].any(axis=0)
-        alive = (np.cumsum(r["fell"], axis=0) - r["fell"]) == 0
-        ok = alive & steady[:, None] & ~r["fell"]
-        ev = np.linalg.norm(r["base_vel"][..., :2] - cmd[..., :2], axis=-1)
-        ey = np.abs(r["base_vel"][..., 2] - cmd[..., 2])
-
-        def mean(x, mask):
-            mm = mask & np.isfinite(x)
-            return float(x[mm].mean()) if mm.any() else None
-
-        falls = int(fell_env.sum())
-        n_walk = int(walk.sum())
-        rows.append(
-            {
-                "name": name,
-                "survival": 1.0 - falls / num_envs,
-                "survival_stand": 1.0 - int(fell_env[~walk].sum()) / max(1, num_envs - n_walk),
-                "survival_walk": 1.0 - int(fell_env[walk].sum()) / max(1, n_walk) if n_walk else None,
-                "falls": falls,
-                "trials": num_envs,
-                "fall_ub95": fall_upper_bound(falls, num_envs),
-                "vel_err_ss": mean(ev, ok),
-                "yaw_err_ss": mean(ey, ok),
-                "stand_drift": mean(np.linalg.norm(r["base_vel"][..., :2], axis=-1), ok & ~walk[None]),
-            }
-        )
-        log.info("robustness %s: survival %.3f (%d/%d falls)", name, rows[-1]["survival"], falls, num_envs)
+        rows.append(robustness_stats(name, r["base_vel"], r["fell"], cmd, walk, steady))
+        log.info("robustness %s: survival %.3f (%d/%d falls)", name, rows[-1]["survival"], rows[-1]["falls"], num_envs)
     return rows
+
+
+def robustness_schedule(
+    num_envs: int, horizon_s: float, dt: float, walk_vx: float, push_start_s: float, settle_s: float, *, model=None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The robustness table's goals (both engines): ``(command (T, E, 9), walk (E,) bool, steady (T,) bool)``.
+
+    Envs ``e`` even stand, odd walk forward at ``walk_vx``; hands at the default pose's positions
+    (``model``: the compiled H1 to take them from); ``steady``: the steps after ``settle_s`` outside the push
+    window (``push_start_s`` + 0.3 s) and the second after it."""
+    from warploco.kernels.commands import default_hand_positions
+
+    T = int(round(horizon_s / dt))
+    cmd = np.zeros((T, num_envs, 9))
+    walk = np.arange(num_envs) % 2 == 1
+    cmd[:, walk, 0] = walk_vx
+    cmd[:, :, 3:] = default_hand_positions(model).reshape(6)
+    tt = np.arange(T) * dt
+    steady = (tt >= settle_s) & ~((tt >= push_start_s) & (tt < push_start_s + 0.3 + 1.0))
+    return cmd, walk, steady
+
+
+def robustness_stats(
+    name: str, base_vel: np.ndarray, fell: np.ndarray, cmd: np.ndarray, walk: np.ndarray, steady: np.ndarray
+) -> dict:
+    """One row of the robustness table (:func:`robustness_rows`' fields) from a rollout: ``base_vel`` (T, E, 3)
+    heading-frame (vx, vy, yaw rate), ``fell`` (T, E) bool; an env counts until its first fall (what an
+    engine does after it, NaN or a new episode, is not used)."""
+    from warploco.rl.gate import fall_upper_bound
+
+    num_envs = fell.shape[1]
+    fell_env = fell.any(axis=0)
+    alive = (np.cumsum(fell, axis=0) - fell) == 0
+    ok = alive & steady[:, None] & ~fell
+    ev = np.linalg.norm(base_vel[..., :2] - cmd[..., :2], axis=-1)
+    ey = np.abs(base_vel[..., 2] - cmd[..., 2])
+
+    def mean(x, mask):
+        mm = mask & np.isfinite(x)
+        return float(x[mm].mean()) if mm.any() else None
+
+    falls = int(fell_env.sum())
+    n_walk = int(walk.sum())
+    return {
+        "name": name,
+        "survival": 1.0 - falls / num_envs,
+        "survival_stand": 1.0 - int(fell_env[~walk].sum()) / max(1, num_envs - n_walk),
+        "survival_walk": 1.0 - int(fell_env[walk].sum()) / max(1, n_walk) if n_walk else None,
+        "falls": falls,
+        "trials": num_envs,
+        "fall_ub95": fall_upper_bound(falls, num_envs),
+        "vel_err_ss": mean(ev, ok),
+        "yaw_err_ss": mean(ey, ok),
+        "stand_drift": mean(np.linalg.norm(base_vel[..., :2], axis=-1), ok & ~walk[None]),
+    }
 
 
 def format_robustness(rows: list[dict]) -> str:
