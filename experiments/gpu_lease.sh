@@ -5,7 +5,8 @@
 #
 #   bash experiments/gpu_lease.sh train SEED [TIME_LIMIT_S]   PRESET (default paper) from scratch, periodic strict eval
 #                                                             every 10 M steps, final eval in MuJoCo Warp
-#                                                             and C MuJoCo (held-out seed) -> $OUT/train_sSEED.tgz
+#                                                             and C MuJoCo (held-out seed); TRAIN_ROBUST=ENVS: + the
+#                                                             robustness table in MuJoCo Warp -> $OUT/train_PRESET_sSEED.tgz
 #   bash experiments/gpu_lease.sh committed                   the committed seed-0 ONNX policy in both engines
 #   bash experiments/gpu_lease.sh ppo_fast                    experiments/ppo_fast.py -> $OUT/ppo_fast.tgz
 #   bash experiments/gpu_lease.sh capture_modes                 issue 18: why FastPPO's CUDA-graph capture fails:
@@ -19,7 +20,10 @@
 #                                                             committed tracking-PPO actor; FIG2_ARGS: more options,
 #                                                             e.g. "--budget 60e6 --eval-every 10e6 --arms
 #                                                             amass_init,scratch,amass_std1") -> $OUT/fig2.tgz,
-#                                                             $OUT/fig2_checkpoints.tgz (each run's newest model_*.pt).
+#                                                             FIG2_CKPT=1: $OUT/fig2_checkpoints.tgz (each run's newest
+#                                                             model_*.pt; too large to come back for 6 runs), the gait table
+#                                                             (gait.json / .png); FIG2_MUJOCO=ENVS: + C MuJoCo strict
+#                                                             evaluation of each run's newest checkpoint.
 #                                                             LIMIT_S >= 240: a worker keeps two evaluations
 #                                                             (60 s each until measured) and 20 s of start-up in
 #                                                             reserve, and a fresh machine compiles for ~50 s first
@@ -90,6 +94,10 @@ case $job in
     if [[ -f $o/checkpoint.pt ]]; then
       timeout 150 python -m warploco.cli eval --checkpoint "$o/checkpoint.pt" --engine mujoco --num-envs 320 \
         --workers 15 --out "$o/eval_mujoco.csv" 2>&1 | tail -16 | tee -a "$o/log.txt"
+      if [[ -n ${TRAIN_ROBUST:-} ]]; then  # the robustness table in MuJoCo Warp (C MuJoCo's: on the CPU afterwards)
+        timeout 240 python experiments/robustness_warp.py --checkpoint "$o/checkpoint.pt" --motions /tmp/lib/default.npz \
+          --device cuda:0 --num-envs "${TRAIN_ROBUST}" --out "$o" 2>&1 | grep -v "nefc\|disable the print" | tail -16 | tee -a "$o/log.txt"
+      fi
     fi
     pack "$o" "train_${pre}_s$seed"
     ;;
@@ -133,11 +141,24 @@ case $job in
     timeout $((${2:-480} + 90)) python experiments/fig2.py --out /tmp/fig2 --motions /tmp/lib/default.npz \
       --actor "$actor" --time-limit-s "${2:-480}" ${FIG2_ARGS:-} 2>&1 | grep -v "nefc\|disable the print" | tail -40
     python experiments/plot_fig2.py /tmp/fig2 2>&1 | tail -8
-    mkdir -p /tmp/o_fig2 && (cd /tmp/fig2 && find . -name "*.csv" -o -name "*.json" -o -name "*.png" -o -name "*.log" \
+    mkdir -p /tmp/o_fig2
+    # the gait table over the folder (each run's newest evaluation rollout; the rollouts stay on the machine)
+    timeout 120 python experiments/gait_table.py --fig2 /tmp/fig2 --motions /tmp/lib/default.npz --out /tmp/o_fig2/gait.json \
+      --plot 2>&1 | tail -24 || echo "gait table: failed"
+    if [[ -n ${FIG2_MUJOCO:-} ]]; then  # C MuJoCo strict evaluation of every run's newest checkpoint (15 workers)
+      for run in /tmp/fig2/runs/*/s*; do
+        ck=$(ls "$run"/model_*.pt 2>/dev/null | sed 's/.*model_\([0-9]*\)\.pt$/\1 &/' | sort -n | tail -1 | cut -d' ' -f2)
+        [[ -n $ck ]] || continue
+        rel=${run#/tmp/fig2/}
+        timeout 150 python -m warploco.cli eval --checkpoint "$ck" --engine mujoco --num-envs "${FIG2_MUJOCO}" --workers 15 \
+          --out "$run/eval/eval_mujoco_$(basename "$ck" .pt).csv" 2>&1 | grep "strict gate" | sed "s|^|$rel: |"
+      done
+    fi
+    (cd /tmp/fig2 && find . -name "*.csv" -o -name "*.json" -o -name "*.png" -o -name "*.log" \
       | tar cf - -T - | tar xf - -C /tmp/o_fig2)  # not the checkpoints or rollouts
     pack /tmp/o_fig2 fig2
     # the newest checkpoint of every run, apart (not for the repo): C MuJoCo evaluates them on the CPU
-    (cd /tmp/fig2 && find runs -name "model_*.pt" | tar czf "$OUT/fig2_checkpoints.tgz" -T -)
+    [[ -z ${FIG2_CKPT:-} ]] || (cd /tmp/fig2 && find runs -name "model_*.pt" | tar czf "$OUT/fig2_checkpoints.tgz" -T -)
     ;;
   retarget)
     o=/tmp/o_rt
