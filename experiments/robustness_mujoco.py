@@ -27,20 +27,44 @@ from warploco.export.policy import strict_json  # noqa: E402
 from warploco.rl import engine_mujoco as em  # noqa: E402
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--policy", type=Path, required=True, help="exported .onnx (or a checkpoint .pt)")
-    p.add_argument("--sidecar", type=Path, default=None, help="the .onnx's sidecar (default: next to it)")
+def table_arguments(p: argparse.ArgumentParser) -> None:
+    """The options both engines' robustness scripts share (this one and robustness_warp.py)."""
     p.add_argument("--num-envs", type=int, default=16)
     p.add_argument("--horizon-s", type=float, default=6.0)
     p.add_argument("--push-start-s", type=float, default=3.0)
     p.add_argument("--seed", type=int, default=1, help="initial states (not the training seed)")
     p.add_argument("--smoke", action="store_true", help="2 envs, 1 s (a check that it runs)")
     p.add_argument("--out", type=Path, required=True)
+
+
+def parse(p: argparse.ArgumentParser, argv: list[str] | None) -> argparse.Namespace:
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     if a.smoke:
         a.num_envs, a.horizon_s, a.push_start_s = 2, 1.0, 0.4
+    return a
+
+
+def head_commit() -> str | None:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    except OSError:
+        return None
+
+
+def settings(a: argparse.Namespace) -> dict:
+    """The table's settings as recorded in its JSON (both engines)."""
+    return {"commit": head_commit(), "num_envs": a.num_envs, "horizon_s": a.horizon_s, "push_start_s": a.push_start_s,
+            "seed": a.seed, "schedule": "even envs stand, odd envs walk forward at 0.5 m/s; hands at the default pose",
+            "obs_noise_std": em.DEFAULT_OBS_NOISE}  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--policy", type=Path, required=True, help="exported .onnx (or a checkpoint .pt)")
+    p.add_argument("--sidecar", type=Path, default=None, help="the .onnx's sidecar (default: next to it)")
+    table_arguments(p)
+    a = parse(p, argv)
     if a.policy.suffix == ".onnx":
         pol = DeployedPolicy.from_onnx(a.policy, a.sidecar)
     else:
@@ -55,22 +79,12 @@ def main(argv: list[str] | None = None) -> int:
         seed=a.seed,
     )
     wall = time.perf_counter() - t0
-    try:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-    except OSError:
-        commit = None
     out = {
         "policy": str(a.policy),
         "sidecar": str(a.sidecar) if a.sidecar else None,
         "engine": "C MuJoCo (CPU, one core), warploco.rl.engine_mujoco",
         "host": platform.processor() or platform.machine(),
-        "commit": commit,
-        "num_envs": a.num_envs,
-        "horizon_s": a.horizon_s,
-        "push_start_s": a.push_start_s,
-        "seed": a.seed,
-        "schedule": "even envs stand, odd envs walk forward at 0.5 m/s; hands at the default pose",
-        "obs_noise_std": em.DEFAULT_OBS_NOISE,
+        **settings(a),
         "wall_s": wall,
         "rows": rows,
     }

@@ -14,13 +14,14 @@ the table last. ``--smoke``: 2 envs, 1 s.
 from __future__ import annotations
 
 import argparse
-import logging
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from robustness_mujoco import parse, settings, table_arguments  # noqa: E402
 
 from warploco.atomic import atomic_path  # noqa: E402
 from warploco.export.policy import strict_json  # noqa: E402
@@ -32,16 +33,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--checkpoint", type=Path, required=True, help="training checkpoint (.pt)")
     p.add_argument("--motions", type=Path, default=None, help="motion library its prior reads (.npz)")
     p.add_argument("--device", default="cpu")
-    p.add_argument("--num-envs", type=int, default=16)
-    p.add_argument("--horizon-s", type=float, default=6.0)
-    p.add_argument("--push-start-s", type=float, default=3.0)
-    p.add_argument("--seed", type=int, default=1, help="initial states (not the training seed)")
-    p.add_argument("--smoke", action="store_true", help="2 envs, 1 s (a check that it runs)")
-    p.add_argument("--out", type=Path, required=True)
-    a = p.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(message)s")
-    if a.smoke:
-        a.num_envs, a.horizon_s, a.push_start_s = 2, 1.0, 0.4
+    table_arguments(p)
+    a = parse(p, argv)
     for f, what in ((a.checkpoint, "--checkpoint"), (a.motions, "--motions")):
         if f is not None and not f.is_file():
             print(f"robustness_warp: {what} {f}: no such file", file=sys.stderr)
@@ -72,21 +65,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"robustness_warp: {a.checkpoint}: {e}", file=sys.stderr)
         return 2
     wall = time.perf_counter() - t0
-    try:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-    except OSError:
-        commit = None
     out = {
         "checkpoint": str(a.checkpoint),
         "engine": "MuJoCo Warp, warploco.rl.robustness_warp (zero-width domain randomisation)",
         "device": device_name(a.device),
-        "commit": commit,
-        "num_envs": a.num_envs,
-        "horizon_s": a.horizon_s,
-        "push_start_s": a.push_start_s,
-        "seed": a.seed,
-        "schedule": "even envs stand, odd envs walk forward at 0.5 m/s; hands at the default pose",
-        "obs_noise_std": em.DEFAULT_OBS_NOISE,
+        **settings(a),
         "obs_noise_distribution": "uniform, half width sqrt(3) x std",
         "wall_s": wall,
         "rows": rows,

@@ -131,7 +131,7 @@ def robustness_rows_warp(
     from warploco.rl.evaluate import Schedule, actor_callable, warp_trace
 
     if cfg.prior.reference == "library" and motion_lib is None:
-        raise ValueError("robustness (warp): the policy's prior reads a motion library; pass motion_lib")
+        raise ValueError("robustness (warp): the policy's prior reads a motion library: pass it (--motions)")
     dt = cfg.policy_dt
     T = int(round(horizon_s / dt))
     cmd, walk, steady = em.robustness_schedule(num_envs, horizon_s, dt, walk_vx, push_start_s, settle_s)
