@@ -55,6 +55,8 @@ def test_demo_runs_the_pipeline(tmp_path, capsys):
             "0",
             "--dagger-rounds",
             "0",
+            "--pretrain-pairs-per-clip",  # the labels are most of the stage's time; test_pretrain covers whole clips
+            "40",
         ]
     )
     summary = json.loads((tmp_path / "summary.json").read_text())

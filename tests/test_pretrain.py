@@ -188,6 +188,18 @@ def test_extrapolate_initialisation_is_exact_and_stays_an_rsl_rl_actor(tmp_path)
         P.initialise(actor, P.PretrainCfg(init="copy"), env_cfg)
 
 
+def test_max_pairs_per_clip_keeps_each_clips_first_pairs(lib, lab):
+    full, _ = P.reference_samples(lib, [0, 1], env_cfg=EnvCfg(), cfg=P.PretrainCfg(), labeller=lab)
+    cut, _ = P.reference_samples(lib, [0, 1], env_cfg=EnvCfg(), cfg=P.PretrainCfg(max_pairs_per_clip=5), labeller=lab)
+    want = np.concatenate([np.arange(lib.clip_start[c], lib.clip_start[c] + 5) for c in (0, 1)])
+    np.testing.assert_array_equal(cut.frame.numpy(), want)
+    keep = np.isin(full.frame.numpy(), want)
+    torch.testing.assert_close(cut.obs, full.obs[torch.as_tensor(keep)])  # the same pairs, last actions included
+    for bad in (0, -1, 2.5, True):
+        with pytest.raises(ValueError, match="max_pairs_per_clip"):
+            P.reference_samples(lib, [0], env_cfg=EnvCfg(), cfg=P.PretrainCfg(max_pairs_per_clip=bad), labeller=lab)
+
+
 def test_relinearise_makes_the_linear_step_exact_at_the_actor(lib, lab):
     """After relinearise the linearised eq. 1 at the actor's targets equals the exact MuJoCo eq. 1 (before,
     the expansion was at the dynamics label and the two differ)."""

@@ -52,6 +52,7 @@ def demo(
     eval_horizon_s: float = 4.0,
     pretrain_epochs: int = 60,
     pretrain_relinearise_rounds: int = 2,
+    pretrain_pairs_per_clip: int | None = None,
     dagger_rounds: int = 1,
     video: bool = True,
 ) -> None:
@@ -69,6 +70,8 @@ def demo(
         pretrain_epochs: Epochs of eq. 1 pretraining over the reference pairs.
         pretrain_relinearise_rounds: Times the pairs are relinearised at the actor's targets (MuJoCo's next
             state and Jacobian there), each followed by more epochs (0: the linearisation at the reference's).
+        pretrain_pairs_per_clip: Pretrain on the first N frame pairs of each clip only (default: all; the
+            dynamics labels are most of the demo's time on a CPU).
         dagger_rounds: Corrective-DAgger rounds after the reference pairs (0: none).
         video: Render the MP4 (needs an offscreen GL backend).
     """
@@ -80,6 +83,7 @@ def demo(
         eval_horizon_s=eval_horizon_s,
         pretrain_epochs=pretrain_epochs,
         pretrain_relinearise_rounds=pretrain_relinearise_rounds,
+        pretrain_pairs_per_clip=pretrain_pairs_per_clip,
         dagger_rounds=dagger_rounds,
         video=video,
     )

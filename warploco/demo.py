@@ -58,6 +58,8 @@ class DemoCfg:
     pretrain_epochs: int = 60
     pretrain_relinearise_rounds: int = 2
     """``PretrainCfg.relinearise_rounds``."""
+    pretrain_pairs_per_clip: int | None = None
+    """``PretrainCfg.max_pairs_per_clip`` (None: every pair of every clip)."""
     dagger_rounds: int = 1
     dagger_envs: int = 16
     eval_envs: int = 9
@@ -79,6 +81,8 @@ def run(*, device: str | None, out: Path, seed: int = 0, cfg: DemoCfg | None = N
     for name in ("dagger_rounds", "pretrain_relinearise_rounds"):
         if getattr(cfg, name) < 0:
             raise ValueError(f"demo: {name} must be >= 0, got {getattr(cfg, name)}")
+    if cfg.pretrain_pairs_per_clip is not None and cfg.pretrain_pairs_per_clip < 1:
+        raise ValueError(f"demo: pretrain_pairs_per_clip must be >= 1, got {cfg.pretrain_pairs_per_clip}")
     if not cfg.eval_horizon_s > 0:
         raise ValueError(f"demo: eval_horizon_s must be > 0 s, got {cfg.eval_horizon_s}")
     device = resolve_device(device)
@@ -214,7 +218,8 @@ def _pretrain(lib_path: Path, out: Path, cfg: DemoCfg, *, device: str, seed: int
     from warploco.imitation import dagger as _dagger
     from warploco.imitation import pretrain as _pre
 
-    pcfg = _pre.PretrainCfg(epochs=cfg.pretrain_epochs, relinearise_rounds=cfg.pretrain_relinearise_rounds, seed=seed)
+    pcfg = _pre.PretrainCfg(epochs=cfg.pretrain_epochs, relinearise_rounds=cfg.pretrain_relinearise_rounds,
+                            max_pairs_per_clip=cfg.pretrain_pairs_per_clip, seed=seed)  # fmt: skip
     dcfg = _dagger.DaggerCfg(rounds=cfg.dagger_rounds, num_envs=cfg.dagger_envs, epochs=5, horizon_s=1.0, seed=seed)
     import logging
 

@@ -100,6 +100,9 @@ class PretrainCfg:
     """Clips kept out of training (by name); empty: a seeded ``holdout_fraction`` of the clips."""
     holdout_fraction: float = 0.2
     """Fraction of clips held out when ``holdout_clips`` is empty (at least 1 if there are >= 2 clips)."""
+    max_pairs_per_clip: int | None = None
+    """Use only the first this many (frame t, t + 1) pairs of every clip (None: all). For smoke runs: the
+    dynamics labels (C MuJoCo rollouts per pair) are most of pretraining's time on a CPU."""
     normalizer_min_std: float = 0.05
     """Floor on the observation normaliser's standard deviation (observation units)."""
     expert_iterations: int = 1
@@ -398,7 +401,13 @@ def reference_samples(
     returns the samples and the labels of the unperturbed pairs (with the inverse-dynamics root residual)."""
     if not clips:
         return Samples.empty(torch_device(device)), None
-    frames = np.concatenate([np.arange(lib.clip_start[c], lib.clip_start[c] + lib.clip_length[c] - 1) for c in clips])
+    cap = cfg.max_pairs_per_clip
+    if cap is not None and (isinstance(cap, bool) or not isinstance(cap, int) or cap < 1):
+        raise ValueError(f"max_pairs_per_clip must be None or an integer >= 1, got {cap!r}")
+    pairs = [lib.clip_length[c] - 1 if cap is None else min(cap, lib.clip_length[c] - 1) for c in clips]
+    frames = np.concatenate(
+        [np.arange(lib.clip_start[c], lib.clip_start[c] + n) for c, n in zip(clips, pairs, strict=True)]
+    )
     qpos, qvel = lib.qpos_qvel(frames)
     labels = label_states(lib, labeller, frames, qpos, qvel, cfg)
     # Last action: the label of frame t - 1 (the action that produced frame t); a clip's first frame: its own.
