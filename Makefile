@@ -17,8 +17,10 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e '.[dev]'
 	touch $(STAMP)
 
+# One torch/OpenMP thread per test process: JOBS workers already fill the cores (2 workers x 2 threads on 2 cores
+# oversubscribe; one run each on the 2-core dev machine: 6 min 28 s against 6 min 55 s).
 test: $(STAMP)
-	$(PY) -m pytest -q -n $(JOBS) --dist loadfile tests
+	OMP_NUM_THREADS=$${OMP_NUM_THREADS:-1} $(PY) -m pytest -q -n $(JOBS) --dist loadfile tests
 
 demo: $(STAMP)
 	$(VENV)/bin/warploco demo $(if $(DEVICE),--device $(DEVICE),)
