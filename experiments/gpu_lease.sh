@@ -6,7 +6,10 @@
 #   bash experiments/gpu_lease.sh train SEED [TIME_LIMIT_S]   PRESET (default paper) from scratch, periodic strict eval
 #                                                             every 10 M steps, final eval in MuJoCo Warp
 #                                                             and C MuJoCo (held-out seed); TRAIN_ROBUST=ENVS: + the
-#                                                             robustness table in MuJoCo Warp -> $OUT/train_PRESET_sSEED.tgz
+#                                                             robustness table in MuJoCo Warp; TRAIN_ARGS: more
+#                                                             gpu_train.py options, e.g. "--set
+#                                                             env.commands.pure_backward_prob=0.3" (a config field)
+#                                                             -> $OUT/train_PRESET_sSEED.tgz
 #   bash experiments/gpu_lease.sh committed                   the committed seed-0 ONNX policy in both engines
 #   bash experiments/gpu_lease.sh ppo_fast                    experiments/ppo_fast.py -> $OUT/ppo_fast.tgz
 #   bash experiments/gpu_lease.sh capture_modes                 issue 18: why FastPPO's CUDA-graph capture fails:

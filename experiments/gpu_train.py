@@ -1,7 +1,7 @@
 """One GPU job of PPO training (a link of a resumable chain), then the evaluation table.
 
     python experiments/gpu_train.py --out $OUT --run /tmp/run --preset paper --time-limit-s 400 \
-        [--motions lib.npz] [--bench-collisions] [--resume-from ckpt.pt]
+        [--motions lib.npz] [--bench-collisions] [--resume-from ckpt.pt] [--set env.commands.pure_backward_prob=0.3]
 
 1. (``--bench-collisions``) env steps/s of the preset's env with and without leg self-collisions.
 2. Train (or resume the run in ``--run``; ``--resume-from`` seeds a fresh ``--run`` with a
@@ -37,6 +37,8 @@ def main() -> None:
     p.add_argument("--eval-envs", type=int, default=1152)
     p.add_argument("--eval-every", type=float, default=10e6, help="env steps between periodic evaluations (0: none)")
     p.add_argument("--device", default="cuda:0")
+    p.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
+                   help="override a TrainCfg field, e.g. env.commands.pure_backward_prob=0.3 (repeatable)")  # fmt: skip
     a = p.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     from warploco.envs.bench import bench_one, device_name
@@ -56,6 +58,13 @@ def main() -> None:
         cfg.max_env_steps = a.max_steps
     if a.stock_ppo:
         cfg.runner.algorithm.fast = False
+    from warploco.config import apply_override
+
+    try:
+        summary["overrides"] = dict(apply_override(cfg, x) for x in a.set)
+        cfg.env.validate()
+    except ValueError as e:
+        p.error(str(e))
     summary["ppo_path"] = "fast" if cfg.runner.algorithm.fast else "stock"
     if a.bench_collisions:
         rows = {}

@@ -62,6 +62,7 @@ __all__ = [
     "EnvCfg",
     "from_dict",
     "to_dict",
+    "apply_override",
 ]
 
 
@@ -521,6 +522,40 @@ def from_dict(cls: type[T], data: dict[str, Any], *, _path: str = "") -> T:
     for name, value in data.items():
         kwargs[name] = _convert(hints[name], value, f"{_path}.{name}" if _path else name)
     return cls(**kwargs)
+
+
+def apply_override(cfg, assignment: str) -> tuple[str, Any]:
+    """Set one field of a dataclass tree from ``"a.b.c=VALUE"`` (VALUE as JSON: ``0.3``, ``[0.5, 1.0]``,
+    ``"exp"``, ``null``; a bare word counts as a string), converted like :func:`from_dict` converts it.
+    Returns ``(path, value)``; ``ValueError`` names the path when a name is unknown, a step is not a
+    dataclass, or the value does not fit the field. The tree is not validated here (call its ``validate``)."""
+    import json
+
+    path, sep, raw = assignment.partition("=")
+    path = path.strip()
+    if not sep or not path:
+        raise ValueError(f"override {assignment!r}: expected PATH=VALUE, e.g. env.commands.pure_backward_prob=0.3")
+    try:
+        value = json.loads(raw)
+    except json.JSONDecodeError:
+        value = raw
+    names = path.split(".")
+    node = cfg
+    for i, name in enumerate(names):
+        if not dataclasses.is_dataclass(node):
+            raise ValueError(f"override {path}: {'.'.join(names[:i])} is not a config section")
+        fields = {f.name for f in dataclasses.fields(node)}
+        if name not in fields:
+            where = ".".join(names[:i]) or type(node).__name__
+            raise ValueError(f"override {path}: unknown name {name!r} in {where} (known: {', '.join(sorted(fields))})")
+        if i < len(names) - 1:
+            node = getattr(node, name)
+    hint = typing.get_type_hints(type(node))[names[-1]]
+    if dataclasses.is_dataclass(hint):
+        raise ValueError(f"override {path}: a config section; set one of its fields")
+    converted = _convert(hint, value, path)
+    setattr(node, names[-1], converted)
+    return path, converted
 
 
 def to_dict(cfg) -> dict[str, Any]:
