@@ -19,7 +19,6 @@ import csv
 import json
 import logging
 import platform
-import shutil
 import sys
 import tempfile
 import time
@@ -71,7 +70,6 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING)
     with tempfile.TemporaryDirectory(prefix="init_lr_probe_") as tmp:
         runs = [probe(a.lrs[0], a, Path(tmp), frozen=True)] + [probe(lr, a, Path(tmp)) for lr in a.lrs]
-        shutil.rmtree(tmp, ignore_errors=True)
     from warploco.envs.bench import device_name
 
     result = {"actor": str(a.actor), "motions": str(a.motions), "device": device_name(a.device),

@@ -107,6 +107,14 @@ def steps_to(steps, ok) -> float | None:
     return float(np.asarray(steps)[hit[0]]) if hit.size else None
 
 
+def held_from(ok) -> int | None:
+    """Index of the first entry from which ``ok`` holds at every later one (None: not at the end)."""
+    ok = np.asarray(ok, dtype=bool)
+    bad = np.flatnonzero(~ok)
+    i = 0 if bad.size == 0 else int(bad[-1]) + 1
+    return i if i < ok.size else None
+
+
 def censored_mean(reached: list[float | None], censor_at: list[float]) -> dict:
     """Arm statistic of steps to a threshold: mean, ci95 (NaN if any run is censored), reached k/n and a
     text (``mean +- ci`` or ``> mean`` with censored runs at their censoring value)."""

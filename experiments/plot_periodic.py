@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from plot_fig2 import column, held_from
 
 PANELS = (
     ("num_failures", "failing gate checks", None),
@@ -43,22 +44,15 @@ def read_periodic(path: Path) -> dict[str, np.ndarray]:
     missing = [k for k in NEEDED if k not in rows[0]]
     if missing:
         raise ValueError(f"{path}: not an eval_periodic.csv (missing columns {missing})")
-
-    def col(k: str) -> np.ndarray:
-        return np.array([float(r[k]) if r[k] not in ("", "nan") else np.nan for r in rows])
-
-    out = {k: col(k) for k in NEEDED}
+    out = {k: column(rows, k) for k in NEEDED}
     out["max_drift"] = np.fmax(out["max_drift_lin"], out["max_drift_yaw"])
     return out
 
 
 def first_below(steps: np.ndarray, values: np.ndarray, gate: float) -> float | None:
     """First env step from which ``values <= gate`` at this and every later evaluation (None: never)."""
-    ok = values <= gate
-    for i in range(len(ok)):
-        if ok[i:].all():
-            return float(steps[i])
-    return None
+    i = held_from(values <= gate)
+    return float(steps[i]) if i is not None else None
 
 
 def main(argv: list[str] | None = None) -> int:

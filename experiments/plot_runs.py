@@ -18,6 +18,7 @@ import csv
 from pathlib import Path
 
 import numpy as np
+from plot_fig2 import held_from
 
 from warploco.rl.evaluate import CURVE_THRESHOLDS
 
@@ -66,9 +67,8 @@ def crossings(run: dict[str, np.ndarray], max_len: float, window: int = 20) -> d
     conds["all"] = np.logical_and.reduce(list(conds.values()))
     out = {}
     for name, ok in conds.items():
-        bad = np.flatnonzero(~ok)
-        i = 0 if bad.size == 0 else bad[-1] + 1
-        out[name] = (float(run["env_steps"][i]), float(run["wall_s"][i])) if i < ok.size else None
+        i = held_from(ok)
+        out[name] = (float(run["env_steps"][i]), float(run["wall_s"][i])) if i is not None else None
     return out
 
 

@@ -491,9 +491,11 @@ def evaluate(
     return result
 
 
-def make_eval_env(cfg, num_envs: int, horizon: int, seed: int, device: str, motion_lib=None):
+def make_eval_env(cfg, num_envs: int, horizon: int, seed: int, device: str, motion_lib=None, domain_rand=None):
     """The MuJoCo Warp env of an evaluation: ``cfg`` (a copy is changed) with the eval seed, no goal
-    resampling (the schedule sets the goals) and no time-out inside ``horizon`` policy steps."""
+    resampling (the schedule sets the goals) and no time-out inside ``horizon`` policy steps.
+    ``domain_rand``: None (the gate) scores the nominal robot, no pushes, noise or latency; a
+    ``DomainRandCfg`` replaces the policy's own (the robustness table's perturbations)."""
     import copy
 
     from warploco.envs.h1_goal import H1GoalEnv
@@ -502,7 +504,10 @@ def make_eval_env(cfg, num_envs: int, horizon: int, seed: int, device: str, moti
     cfg.seed = int(seed)
     cfg.commands.resample_interval = (1.0e6, 1.0e6)
     cfg.terminations.episode_length_s = horizon * cfg.policy_dt + 1.0
-    cfg.domain_rand.enabled = False  # the gate scores the nominal robot (no pushes, noise, latency)
+    if domain_rand is None:
+        cfg.domain_rand.enabled = False
+    else:
+        cfg.domain_rand = copy.deepcopy(domain_rand)
     return H1GoalEnv(cfg, num_envs=num_envs, device=device, motion_lib=motion_lib)
 
 

@@ -24,7 +24,6 @@ Every row builds its own env (the model fields are per world, set at constructio
 
 from __future__ import annotations
 
-import copy
 import logging
 import math
 
@@ -76,7 +75,7 @@ def nominal_friction_of(cfg) -> float:
     options = robot.SpecOptions(
         scene=True, self_collisions=cfg.sim.self_collisions, leg_collisions=cfg.sim.leg_collisions
     )
-    m = robot.build_spec(robot.H1, options).compile()
+    m = robot.compile_model(robot.H1, options)
     mu = np.unique(m.geom_friction[:, 0])
     if len(mu) != 1:
         raise ValueError(f"robustness (warp): the model's geoms have different friction coefficients {mu.tolist()}; "
@@ -86,19 +85,16 @@ def nominal_friction_of(cfg) -> float:
 
 def robustness_env(cfg, p: em.Perturbation, *, num_envs: int, horizon_steps: int, seed: int, device: str,
                    motion_lib=None, nominal_friction: float):  # fmt: skip
-    """The MuJoCo Warp env of one robustness row: ``cfg`` (copied) with the eval seed, no goal resampling,
-    no time-out inside the horizon, and ``p`` as domain randomisation; the push timer set so that the push
-    (if any) starts at ``p.push_start_s``."""
-    from warploco.envs.h1_goal import H1GoalEnv
+    """The MuJoCo Warp env of one robustness row: the evaluation's env (:func:`evaluate.make_eval_env`: eval
+    seed, no goal resampling, no time-out inside the horizon) with ``p`` as domain randomisation, and the push
+    timer set so that the push (if any) starts at ``p.push_start_s``. Without a push the force is zero and the
+    next push 1e6 s away: the timer is left as the env set it."""
+    from warploco.rl.evaluate import make_eval_env
 
-    cfg = copy.deepcopy(cfg)
-    cfg.seed = int(seed)
-    cfg.commands.resample_interval = (1.0e6, 1.0e6)
-    cfg.terminations.episode_length_s = horizon_steps * cfg.policy_dt + 1.0
-    cfg.domain_rand = domain_rand_for(p, nominal_friction=nominal_friction)
-    env = H1GoalEnv(cfg, num_envs=num_envs, device=device, motion_lib=motion_lib)
-    # pushes() starts a push in the step where the counted-down timer reaches 0: step index round(start / dt)
-    env.push_timer.fill_(int(round(p.push_start_s / cfg.policy_dt)) + 1 if p.push_force != 0 else 2**30)
+    dr = domain_rand_for(p, nominal_friction=nominal_friction)
+    env = make_eval_env(cfg, num_envs, horizon_steps, seed, device, motion_lib, domain_rand=dr)
+    if p.push_force != 0:  # pushes() starts a push in the step where the counted-down timer reaches 0
+        env.push_timer.fill_(int(round(p.push_start_s / cfg.policy_dt)) + 1)
     return env
 
 
